@@ -1,0 +1,1 @@
+"""The pilotcore application: Prefect flows that sequence pilotcore functions, and the ``pilot`` CLI."""

@@ -1,0 +1,173 @@
+"""Design parameters of an aircraft as one frozen, typed, hashable record.
+
+Defaults are the Stevens & Lewis F-16 (Appendix A; ``../shared/reference/stevens-lewis-f16.md``). Surface
+rate limits are the F-16 values of Stevens & Lewis section 4.x (60, 80 and 120 deg/s) since the book's
+Appendix A model itself has no actuators.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pilotcore.config import unknown_key_error
+from pilotcore.errors import ConfigError
+from pilotcore.units import G0_FPS2
+
+
+class ParamIndex(IntEnum):
+    """Layout of :meth:`AircraftParams.as_vector`, the form the compiled kernels read."""
+
+    WEIGHT_LBF = 0
+    G_FPS2 = 1
+    JX_SLUGFT2 = 2
+    JY_SLUGFT2 = 3
+    JZ_SLUGFT2 = 4
+    JXZ_SLUGFT2 = 5
+    WING_AREA_FT2 = 6
+    SPAN_FT = 7
+    CBAR_FT = 8
+    XCG_REF_CBAR = 9
+    XCG_CBAR = 10
+    ENGINE_MOMENTUM_SLUGFT2PS = 11
+    THRUST_SCALE = 12
+    ACTUATOR_BANDWIDTH_RPS = 13
+    ELEVATOR_LIMIT_DEG = 14
+    AILERON_LIMIT_DEG = 15
+    RUDDER_LIMIT_DEG = 16
+    ELEVATOR_RATE_LIMIT_DPS = 17
+    AILERON_RATE_LIMIT_DPS = 18
+    RUDDER_RATE_LIMIT_DPS = 19
+
+
+N_PARAMS = len(ParamIndex)
+
+
+def _positive(x: float) -> bool:
+    return x > 0.0
+
+
+@dataclass(frozen=True)
+class AircraftParams:
+    """Every design parameter of the source aircraft; units are in the names."""
+
+    name: str = "f16"
+    """Free-text label; not part of the physics but part of the hash."""
+    weight_lbf: float = 20490.446
+    """Gross weight; the book's mass is 636.94 slug at g = 32.17 ft/s^2."""
+    g_fps2: float = G0_FPS2
+    jx_slugft2: float = 9496.0
+    jy_slugft2: float = 55814.0
+    jz_slugft2: float = 63100.0
+    jxz_slugft2: float = 982.0
+    wing_area_ft2: float = 300.0
+    span_ft: float = 30.0
+    cbar_ft: float = 11.32
+    xcg_ref_cbar: float = 0.35
+    """Reference CG of the aerodynamic data, fraction of the mean chord."""
+    xcg_cbar: float = 0.35
+    """Actual CG position, fraction of the mean chord (the book's trims use 0.30 to 0.40)."""
+    engine_momentum_slugft2ps: float = 160.0
+    """Engine angular momentum HX along the body x axis (gyroscopic term)."""
+    thrust_scale: float = 1.0
+    """Multiplies the thrust tables (an engine-sizing design parameter)."""
+    actuator_bandwidth_rps: float = 20.2
+    elevator_limit_deg: float = 25.0
+    aileron_limit_deg: float = 21.5
+    rudder_limit_deg: float = 30.0
+    elevator_rate_limit_dps: float = 60.0
+    aileron_rate_limit_dps: float = 80.0
+    rudder_rate_limit_dps: float = 120.0
+    _vector: Any = field(default=None, init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        vector = np.array([getattr(self, p.name.lower()) for p in ParamIndex], dtype=np.float64)
+        vector.setflags(write=False)
+        object.__setattr__(self, "_vector", vector)
+
+    @property
+    def mass_slug(self) -> float:
+        return self.weight_lbf / self.g_fps2
+
+    def as_vector(self) -> npt.NDArray[np.float64]:
+        """The parameters in :class:`ParamIndex` order (read-only)."""
+        return self._vector  # type: ignore[no-any-return]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if not f.name.startswith("_")}
+
+    def content_hash(self) -> str:
+        """Stable 16-hex-digit hash of every field (canonical JSON, floats by ``repr``)."""
+        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+    def replace(self, **changes: Any) -> AircraftParams:
+        """A copy with some fields changed, validated like a loaded one."""
+        merged = {**self.to_dict(), **changes}
+        return AircraftParams.from_mapping(merged, where="AircraftParams.replace")
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any], where: str = "aircraft.source") -> AircraftParams:
+        """Build from a (partial) mapping such as ``params.yaml: aircraft.source``; defaults fill the rest.
+
+        Raises :class:`ConfigError` naming the key for an unknown key, a wrong type or an impossible value.
+        """
+        if not isinstance(mapping, Mapping):
+            raise ConfigError(f"{where}: expected a mapping of parameter names, got {type(mapping).__name__}")
+        known = [f.name for f in fields(cls) if not f.name.startswith("_")]
+        values: dict[str, Any] = {}
+        for key, value in mapping.items():
+            if key not in known:
+                raise unknown_key_error(where, key, known)
+            values[key] = _checked_value(f"{where}.{key}", key, value)
+        params = cls(**values)
+        _check_physical(params, where)
+        return params
+
+
+def _checked_value(path: str, key: str, value: Any) -> Any:
+    if key == "name":
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{path}: expected a non-empty string, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{path}: expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: must be finite, got {value!r}")
+    return float(value)
+
+
+_POSITIVE_FIELDS = (
+    "weight_lbf g_fps2 jx_slugft2 jy_slugft2 jz_slugft2 wing_area_ft2 span_ft cbar_ft thrust_scale "
+    "actuator_bandwidth_rps elevator_limit_deg aileron_limit_deg rudder_limit_deg "
+    "elevator_rate_limit_dps aileron_rate_limit_dps rudder_rate_limit_dps"
+).split()
+
+
+def _check_physical(params: AircraftParams, where: str) -> None:
+    for name in _POSITIVE_FIELDS:
+        value = getattr(params, name)
+        if not _positive(value):
+            raise ConfigError(f"{where}.{name}: must be > 0, got {value!r}")
+    for name in ("xcg_cbar", "xcg_ref_cbar"):
+        value = getattr(params, name)
+        if not 0.0 < value < 1.0:
+            raise ConfigError(f"{where}.{name}: must lie on the chord (0 < x < 1), got {value!r}")
+    if params.jx_slugft2 * params.jz_slugft2 <= params.jxz_slugft2**2:
+        raise ConfigError(
+            f"{where}.jxz_slugft2: inertia tensor not positive definite (jx*jz must exceed jxz^2), "
+            f"got jxz={params.jxz_slugft2!r}"
+        )
+
+
+DEFAULT_F16 = AircraftParams()
+FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(AircraftParams) if f.name[0] != "_")

@@ -1,0 +1,198 @@
+"""Typed configuration from ``params.yaml``: one frozen dataclass per section, validated as a whole.
+
+Every problem is one :class:`ConfigError` whose message starts with the dotted key: an unknown key (with a
+did-you-mean), a wrong type, a value out of range or an inconsistent grid. Nothing runs on a bad file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from pilotcore.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def unknown_key_error(where: str, key: object, known: list[str]) -> ConfigError:
+    hint = difflib.get_close_matches(str(key), known, n=1)
+    did_you_mean = f" (did you mean '{hint[0]}'?)" if hint else ""
+    return ConfigError(f"{where}.{key}: unknown key{did_you_mean}; known: {', '.join(sorted(known))}")
+
+
+def _check_number(path: str, value: Any, kind: type) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{path}: expected a number, got {type(value).__name__} {value!r}")
+    if kind is int:
+        if not float(value).is_integer():
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return int(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: must be finite, got {value!r}")
+    return float(value)
+
+
+def _check_value(path: str, value: Any, annotation: Any) -> Any:
+    origin = typing.get_origin(annotation)
+    if annotation is float or annotation is int:
+        return _check_number(path, value, annotation)
+    if annotation is str:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{path}: expected a non-empty string, got {value!r}")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(annotation) if a is not Ellipsis}
+        if not isinstance(value, list | tuple) or not value:
+            raise ConfigError(f"{path}: expected a non-empty list, got {value!r}")
+        return tuple(_check_value(f"{path}[{i}]", v, item) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(annotation):
+        return from_mapping(annotation, value, path)  # type: ignore[type-var]
+    if origin in (types.UnionType, typing.Union):
+        raise TypeError(f"{path}: unions are not supported in config sections")
+    raise TypeError(f"{path}: unsupported annotation {annotation!r}")
+
+
+def from_mapping(cls: type[T], mapping: Any, where: str) -> T:
+    """Build dataclass ``cls`` from a partial mapping; defaults fill the rest; every key is checked."""
+    if mapping is None:
+        mapping = {}
+    if not isinstance(mapping, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {type(mapping).__name__} {mapping!r}")
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]  # type: ignore[arg-type]
+    values = {}
+    for key, value in mapping.items():
+        if key not in known:
+            raise unknown_key_error(where, key, known)
+        values[key] = _check_value(f"{where}.{key}", value, hints[key])
+    instance = cls(**values)
+    validate = getattr(instance, "validate", None)
+    if validate is not None:
+        validate(where)
+    return instance
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration settings of the source simulator."""
+
+    dt_s: float = 0.01
+    """Fixed RK4 step, seconds."""
+
+    def validate(self, where: str) -> None:
+        if not 0.0 < self.dt_s <= 0.05:
+            raise ConfigError(f"{where}.dt_s: must be in (0, 0.05] s, got {self.dt_s!r}")
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """The trim grid of the sweep: every airspeed at every altitude (wings-level trims)."""
+
+    vt_fps: tuple[float, ...] = (700.0, 750.0, 800.0)
+    h_ft: tuple[float, ...] = (15000.0,)
+
+    def validate(self, where: str) -> None:
+        for name, values, lo, hi in (("vt_fps", self.vt_fps, 100.0, 2000.0), ("h_ft", self.h_ft, 0.0, 50000.0)):
+            for i, v in enumerate(values):
+                if not lo <= v <= hi:
+                    raise ConfigError(f"{where}.{name}[{i}]: {v!r} is outside [{lo:g}, {hi:g}]")
+            if len(set(values)) != len(values):
+                raise ConfigError(f"{where}.{name}: duplicate grid values {list(values)}")
+            if list(values) != sorted(values):
+                raise ConfigError(f"{where}.{name}: grid values must be increasing, got {list(values)}")
+
+    def points(self) -> tuple[tuple[float, float], ...]:
+        """(vt, h) for every grid point, airspeed varying fastest."""
+        return tuple((vt, h) for h in self.h_ft for vt in self.vt_fps)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    grid: GridConfig = field(default_factory=GridConfig)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """``pilot bench sim`` settings."""
+
+    batch_sizes: tuple[int, ...] = (1, 64, 1024, 4096, 16384)
+    min_seconds: float = 1.0
+    """Measure each size for at least this long (best of three repeats)."""
+
+    def validate(self, where: str) -> None:
+        for i, n in enumerate(self.batch_sizes):
+            if n < 1:
+                raise ConfigError(f"{where}.batch_sizes[{i}]: must be >= 1, got {n}")
+        if self.min_seconds <= 0.0:
+            raise ConfigError(f"{where}.min_seconds: must be > 0, got {self.min_seconds!r}")
+
+
+SECTIONS = ("aircraft", "sim", "sweep", "bench")
+
+
+@dataclass(frozen=True)
+class ProjectParams:
+    """The whole of ``params.yaml``, validated."""
+
+    aircraft: Mapping[str, Any]
+    """Raw aircraft sections (``source``, ...), validated into :class:`AircraftParams` by name."""
+    sim: SimConfig
+    sweep: SweepConfig
+    bench: BenchConfig
+    path: str
+
+
+def load_params(path: Path | str = "params.yaml") -> ProjectParams:
+    """Read and validate ``params.yaml``; a missing file means all defaults."""
+    from pilotcore.aircraft.params import AircraftParams
+
+    path = Path(path)
+    raw: Any = {}
+    if path.exists():
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{path}: expected a mapping of sections, got {type(raw).__name__}")
+    for key in raw:
+        if key not in SECTIONS:
+            raise unknown_key_error(str(path), key, list(SECTIONS))
+    aircraft = raw.get("aircraft") or {}
+    if not isinstance(aircraft, Mapping):
+        raise ConfigError(f"{path}.aircraft: expected a mapping of aircraft, got {aircraft!r}")
+    for name in aircraft:
+        if name not in AIRCRAFT_SECTIONS:
+            raise unknown_key_error("aircraft", name, list(AIRCRAFT_SECTIONS))
+    AircraftParams.from_mapping(aircraft.get("source") or {}, where="aircraft.source")
+    return ProjectParams(
+        aircraft=aircraft,
+        sim=from_mapping(SimConfig, raw.get("sim"), "sim"),
+        sweep=from_mapping(SweepConfig, raw.get("sweep"), "sweep"),
+        bench=from_mapping(BenchConfig, raw.get("bench"), "bench"),
+        path=str(path),
+    )
+
+
+AIRCRAFT_SECTIONS = ("source",)
+"""Aircraft sections known so far; the target backends add theirs."""
+
+
+def source_params(project: ProjectParams) -> Any:
+    """The validated :class:`AircraftParams` of ``aircraft.source``."""
+    from pilotcore.aircraft.params import AircraftParams
+
+    return AircraftParams.from_mapping(project.aircraft.get("source") or {}, where="aircraft.source")

@@ -1,0 +1,1 @@
+"""Parquet schemas, validation and atomic I/O of demonstrations and rollouts."""

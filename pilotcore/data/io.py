@@ -1,0 +1,63 @@
+"""Atomic Parquet I/O: write to a temporary name in the target folder, fsync, rename.
+
+A reader never sees a half-written file, and an interrupted write leaves only a ``.tmp-*`` file that the
+next write of the same path replaces. Metadata (JSON) travels in the Parquet footer under ``pilotcore``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pilotcore.errors import DataError
+
+METADATA_KEY = b"pilotcore"
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_parquet(table: pa.Table, path: Path, metadata: Mapping[str, Any]) -> Path:
+    """Write ``table`` with ``metadata`` (JSON-serialisable) atomically; returns ``path``."""
+    merged = dict(table.schema.metadata or {})
+    merged[METADATA_KEY] = json.dumps(metadata, sort_keys=True, default=str).encode()
+    table = table.replace_schema_metadata(merged)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+    return path
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """The ``pilotcore`` metadata of a Parquet file written by :func:`write_parquet`."""
+    raw = (pq.read_schema(path).metadata or {}).get(METADATA_KEY)
+    if raw is None:
+        raise DataError(f"{path}: no pilotcore metadata in the Parquet footer")
+    return json.loads(raw)  # type: ignore[no-any-return]
+
+
+def write_json(payload: Mapping[str, Any], path: Path) -> Path:
+    """Write JSON atomically (sorted keys, trailing newline)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    return path
