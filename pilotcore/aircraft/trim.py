@@ -232,8 +232,21 @@ def _solve(z: FloatArray, cond: _Condition, p: FloatArray) -> tuple[FloatArray, 
     return z, np.sqrt(cost)
 
 
-def _reason(z: npt.NDArray[np.float64], residual: float, p: FloatArray) -> str:
+_ENGINE_TABLE_TOP_FT = 50_000.0
+_ENGINE_TABLE_MAX_MACH = 1.0
+
+
+def _mach(vt_fps: float, h_ft: float) -> float:
+    temp_r = 390.0 if h_ft >= 35000.0 else 519.0 * (1.0 - 0.703e-5 * h_ft)
+    return float(vt_fps / np.sqrt(1.4 * 1716.3 * temp_r))
+
+
+def _reason(z: npt.NDArray[np.float64], residual: float, p: FloatArray, vt_fps: float, h_ft: float) -> str:
     alpha_deg = z[_ALPHA] * DEG_PER_RAD
+    if h_ft > _ENGINE_TABLE_TOP_FT:
+        return f"altitude {h_ft:g} ft is above the engine tables ({_ENGINE_TABLE_TOP_FT:g} ft)"
+    if _mach(vt_fps, h_ft) > _ENGINE_TABLE_MAX_MACH:
+        return f"Mach {_mach(vt_fps, h_ft):.2f} is beyond the engine tables (Mach 0 to 1)"
     if not np.isfinite(residual) or residual > TRIM_TOLERANCE:
         return f"did not converge (residual {residual:.2e})"
     if alpha_deg > tables.ALPHA_LAST_DEG or alpha_deg < tables.ALPHA_FIRST_DEG:
@@ -301,7 +314,7 @@ def trim(
         z_try, res_try = _solve(_initial_guess(sub, p[todo], shift_deg * RAD_PER_DEG), sub, p[todo])
         better = res_try < residual[todo]
         z[todo[better]], residual[todo[better]] = z_try[better], res_try[better]
-    reasons = tuple(_reason(z[i], float(residual[i]), p[i]) for i in range(n))
+    reasons = tuple(_reason(z[i], float(residual[i]), p[i], cond.vt[i], cond.h[i]) for i in range(n))
     return TrimResult(
         states=_states_from_free(z, cond),
         controls=_controls_from_free(z),

@@ -1,0 +1,123 @@
+"""The ``pilot`` command: JSON shapes of DESIGN.md, one-line errors, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from flows.cli import app
+from pilotcore.data.io import read_metadata
+from pilotcore.data.schema import OBSERVATION_COLUMNS
+
+runner = CliRunner()
+TRIM_KEYS = {"converged", "throttle", "elevator_deg", "aileron_deg", "rudder_deg", "alpha_rad", "beta_rad",
+             "phi_rad", "theta_rad", "p_rps", "q_rps", "r_rps", "residual"}
+
+
+def _json(args: list[str]) -> dict:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_trim_json_shape_and_values(repo_root: Path) -> None:
+    out = _json(["trim", "--vt-fps", "502", "--h-ft", "0", "--xcg", "0.3", "--turn-rate-rps", "0.3",
+                 "--params", str(repo_root / "params.yaml"), "--json"])
+    assert TRIM_KEYS <= out.keys()
+    assert out["converged"] is True
+    assert out["throttle"] == pytest.approx(0.8499, abs=5e-5)
+    assert out["phi_rad"] == pytest.approx(1.367, abs=5e-4)
+
+
+def test_trim_that_cannot_be_trimmed_exits_nonzero(repo_root: Path) -> None:
+    result = runner.invoke(app, ["trim", "--vt-fps", "100", "--h-ft", "0", "--json",
+                                 "--params", str(repo_root / "params.yaml")])
+    assert result.exit_code == 1
+    assert json.loads(result.stdout)["converged"] is False
+    assert "below the stall speed" in result.stderr
+
+
+def _controls(path: Path, t: np.ndarray, **overrides: np.ndarray) -> Path:
+    columns = {"t_s": t, "throttle": np.full(t.size, 0.25), "elevator_deg": np.full(t.size, -1.0),
+               "aileron_deg": np.zeros(t.size), "rudder_deg": np.zeros(t.size)}
+    columns.update(overrides)
+    pq.write_table(pa.table(columns), path)
+    return path
+
+
+def test_sim_writes_the_18_column_table_deterministically(tmp_path: Path, repo_root: Path) -> None:
+    t = np.arange(0.0, 3.0, 0.05)
+    inputs = _controls(tmp_path / "controls.parquet", t, aileron_deg=np.where(t < 1.0, 3.0, 0.0))
+    outs = []
+    for name in ("a.parquet", "b.parquet"):
+        summary = _json(["sim", "--vt-fps", "700", "--h-ft", "15000", "--inputs", str(inputs),
+                         "--out", str(tmp_path / name), "--params", str(repo_root / "params.yaml"), "--json"])
+        assert summary["rows"] == t.size
+        outs.append((tmp_path / name).read_bytes())
+    assert outs[0] == outs[1]  # byte for byte
+    frame = pl.scan_parquet(tmp_path / "a.parquet").collect()
+    assert tuple(frame.columns) == OBSERVATION_COLUMNS
+    assert all(dtype == pl.Float64 for dtype in frame.dtypes)
+    np.testing.assert_array_equal(frame["t_s"].to_numpy(), t)
+    assert frame["phi_rad"][-1] < -0.05  # positive aileron rolls left in the book's convention (Cl_da < 0)
+    meta = read_metadata(tmp_path / "a.parquet")
+    assert meta["aircraft_params_hash"] == "a3e8c400f27446aa" and meta["producer"] == "pilot sim"
+
+
+@pytest.mark.parametrize(
+    ("problem", "message"),
+    [
+        ("missing", "no such file"),
+        ("nan", "column elevator_deg row 3: value nan is not finite"),
+        ("time", "column t_s row 2: times must increase strictly"),
+        ("column", "missing column(s) rudder_deg"),
+        ("throttle", "column throttle row 0: 1.5 is outside [0, 1]"),
+    ],
+)
+def test_sim_refuses_bad_inputs_and_writes_nothing(tmp_path: Path, problem: str, message: str) -> None:
+    t = np.arange(0.0, 1.0, 0.1)
+    inputs = tmp_path / "controls.parquet"
+    if problem == "nan":
+        elevator = np.full(t.size, -1.0)
+        elevator[3] = np.nan
+        _controls(inputs, t, elevator_deg=elevator)
+    elif problem == "time":
+        bad = t.copy()
+        bad[2] = bad[1]
+        _controls(inputs, bad)
+    elif problem == "column":
+        pq.write_table(pa.table({"t_s": t, "throttle": t * 0, "elevator_deg": t * 0, "aileron_deg": t * 0}), inputs)
+    elif problem == "throttle":
+        _controls(inputs, t, throttle=np.full(t.size, 1.5))
+    out = tmp_path / "states.parquet"
+    result = runner.invoke(app, ["sim", "--vt-fps", "700", "--h-ft", "15000", "--inputs", str(inputs),
+                                 "--out", str(out)])
+    assert result.exit_code == 2
+    assert message in result.stderr
+    assert result.stderr.count("\n") == 1
+    assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
+
+
+def test_unknown_aircraft_is_refused() -> None:
+    result = runner.invoke(app, ["trim", "--vt-fps", "600", "--h-ft", "1000", "--aircraft", "f-16"])
+    assert result.exit_code == 2
+    assert "unknown aircraft 'f-16'" in result.stderr
+
+
+def test_bench_sim_json_shape(repo_root: Path) -> None:
+    """A smoke run of the benchmark on tiny budgets: shape and internal consistency, not speed."""
+    out = _json(["bench", "sim", "--sizes", "1,64", "--min-seconds", "0.02", "--json",
+                 "--params", str(repo_root / "params.yaml")])
+    assert [row["n"] for row in out["source"]] == [1, 64]
+    assert all(row["aircraft_steps_per_s"] > 0 and row["peak_rss_mb"] > 0 for row in out["source"])
+    assert out["jsbsim"][0]["model"] == "f16" and out["jsbsim"][0]["aircraft_steps_per_s"] > 0
+    best = max(row["aircraft_steps_per_s"] for row in out["source"])
+    assert out["best_ratio_vs_jsbsim"] == pytest.approx(best / out["jsbsim"][0]["aircraft_steps_per_s"])
+    assert out["process_start"]["second_process_s"] > 0
