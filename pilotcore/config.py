@@ -59,7 +59,7 @@ def _check_value(path: str, value: Any, annotation: Any) -> Any:
             raise ConfigError(f"{path}: expected a non-empty list, got {value!r}")
         return tuple(_check_value(f"{path}[{i}]", v, item) for i, v in enumerate(value))
     if dataclasses.is_dataclass(annotation):
-        return from_mapping(annotation, value, path)  # type: ignore[type-var]
+        return from_mapping(typing.cast(type, annotation), value, path)
     if origin in (types.UnionType, typing.Union):
         raise TypeError(f"{path}: unions are not supported in config sections")
     raise TypeError(f"{path}: unsupported annotation {annotation!r}")

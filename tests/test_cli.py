@@ -30,7 +30,7 @@ def _json(args: list[str]) -> dict:
 def test_trim_json_shape_and_values(repo_root: Path) -> None:
     out = _json(["trim", "--vt-fps", "502", "--h-ft", "0", "--xcg", "0.3", "--turn-rate-rps", "0.3",
                  "--params", str(repo_root / "params.yaml"), "--json"])
-    assert TRIM_KEYS <= out.keys()
+    assert out.keys() >= TRIM_KEYS
     assert out["converged"] is True
     assert out["throttle"] == pytest.approx(0.8499, abs=5e-5)
     assert out["phi_rad"] == pytest.approx(1.367, abs=5e-4)

@@ -42,7 +42,7 @@ def test_table_3_5_2_derivatives(path: str) -> None:
     expected = np.array(XDOT_352)
     rel = np.abs(xdot - expected) / np.abs(expected)
     forces = [i for i in range(13) if i not in MOMENT_ROWS]
-    assert np.all(rel[forces] < 1e-5), dict(zip(np.array(forces), rel[forces]))
+    assert np.all(rel[forces] < 1e-5), dict(zip(forces, rel[forces], strict=True))
     assert np.all(rel[list(MOMENT_ROWS)] < MOMENT_RTOL), rel[list(MOMENT_ROWS)]
 
 

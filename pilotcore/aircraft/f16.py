@@ -52,7 +52,7 @@ _jit_inline = numba.njit(cache=True, fastmath=False, error_model="numpy", inline
 @_jit_inline
 def _cell(s: float, lo: int, hi: int) -> tuple[int, float]:
     """Lower breakpoint index (clamped to [lo, hi]) and fraction, for breakpoints at integers."""
-    k = int(math.floor(s))
+    k = math.floor(s)
     k = min(max(k, lo), hi)
     return k, s - k
 
@@ -60,7 +60,7 @@ def _cell(s: float, lo: int, hi: int) -> tuple[int, float]:
 @_jit_inline
 def _lerp_alpha(row: FloatArray, k: int, f: float) -> float:
     # k is the breakpoint index counted from alpha = -10 deg.
-    return row[k] + f * (row[k + 1] - row[k])
+    return float(row[k] + f * (row[k + 1] - row[k]))
 
 
 @_jit_inline
@@ -74,7 +74,7 @@ def _lerp2(table: FloatArray, k: int, fa: float, m: int, fb: float) -> float:
 def _thrust_lerp(table: FloatArray, i: int, dh: float, m: int, dm: float) -> float:
     s = table[m, i] * (1.0 - dh) + table[m, i + 1] * dh
     t = table[m + 1, i] * (1.0 - dh) + table[m + 1, i + 1] * dh
-    return s + (t - s) * dm
+    return float(s + (t - s) * dm)
 
 
 @_jit_inline
@@ -120,7 +120,7 @@ def _actuator_rate(position: float, command: float, limit: float, rate: float, b
     return min(max(bw * (target - position), -rate), rate)
 
 
-@_jit_inline
+@_jit  # not inlined into the RK4 stages: ~5 % slower, but a cold compile takes 5 s instead of 70 s
 def derivatives_row(x: FloatArray, u: FloatArray, p: FloatArray, xd: FloatArray) -> float:
     """State derivative of one aircraft into ``xd`` (16); returns the normal load factor ``nz`` (g).
 
@@ -145,7 +145,7 @@ def derivatives_row(x: FloatArray, u: FloatArray, p: FloatArray, xd: FloatArray)
     # Air data computer (ADC) and engine.
     tfac = 1.0 - 0.703e-5 * alt
     temp_r = 390.0 if alt >= 35000.0 else 519.0 * tfac
-    rho = 2.377e-3 * tfac**4.14
+    rho = 2.377e-3 * math.exp(4.14 * math.log(tfac))  # = tfac**4.14, ~5 % faster than pow here
     mach = vt / math.sqrt(1.4 * 1716.3 * temp_r)
     qbar = 0.5 * rho * vt * vt
     xd[_POW] = _pdot(pow_pct, _tgear(thtl))
@@ -242,7 +242,7 @@ def derivatives_row(x: FloatArray, u: FloatArray, p: FloatArray, xd: FloatArray)
     xd[_RU] = _actuator_rate(
         rdr, u[_UR], p[ParamIndex.RUDDER_LIMIT_DEG], p[ParamIndex.RUDDER_RATE_LIMIT_DPS], bw
     )
-    return -az / gd
+    return float(-az / gd)
 
 
 @_jit_inline
@@ -255,11 +255,11 @@ def load_factor_row(x: FloatArray, p: FloatArray) -> float:
     vt, alt = x[_VT], x[_H]
     alpha, beta = x[_AL] * _RTOD, x[_BE] * _RTOD
     tfac = 1.0 - 0.703e-5 * alt
-    qbar = 0.5 * 2.377e-3 * tfac**4.14 * vt * vt
+    qbar = 0.5 * 2.377e-3 * math.exp(4.14 * math.log(tfac)) * vt * vt
     k, fa = _cell(0.2 * alpha + 2.0, 0, 10)
     czt = _lerp_alpha(_CZ, k, fa) * (1.0 - (beta / _CZ_BOOK_DEG_PER_RAD) ** 2) - 0.19 * (x[_EL] / 25.0)
     czt += p[ParamIndex.CBAR_FT] * x[_Q] * (0.5 / vt) * _lerp_alpha(_DAMP[3], k, fa)
-    return -qbar * p[ParamIndex.WING_AREA_FT2] * czt / p[ParamIndex.WEIGHT_LBF]
+    return float(-qbar * p[ParamIndex.WING_AREA_FT2] * czt / p[ParamIndex.WEIGHT_LBF])
 
 
 @_jit_inline

@@ -52,10 +52,6 @@ class ParamIndex(IntEnum):
 N_PARAMS = len(ParamIndex)
 
 
-def _positive(x: float) -> bool:
-    return x > 0.0
-
-
 @dataclass(frozen=True)
 class AircraftParams:
     """Every design parameter of the source aircraft; units are in the names."""
@@ -146,17 +142,16 @@ def _checked_value(path: str, key: str, value: Any) -> Any:
     return float(value)
 
 
-_POSITIVE_FIELDS = (
-    "weight_lbf g_fps2 jx_slugft2 jy_slugft2 jz_slugft2 wing_area_ft2 span_ft cbar_ft thrust_scale "
-    "actuator_bandwidth_rps elevator_limit_deg aileron_limit_deg rudder_limit_deg "
-    "elevator_rate_limit_dps aileron_rate_limit_dps rudder_rate_limit_dps"
-).split()
+_MAY_BE_ZERO_OR_NEGATIVE = ("name", "xcg_cbar", "xcg_ref_cbar", "jxz_slugft2", "engine_momentum_slugft2ps")
+"""Every other numeric field must be strictly positive (weights, inertias, geometry, limits, bandwidth)."""
 
 
 def _check_physical(params: AircraftParams, where: str) -> None:
-    for name in _POSITIVE_FIELDS:
+    for name in FIELD_NAMES:
+        if name in _MAY_BE_ZERO_OR_NEGATIVE:
+            continue
         value = getattr(params, name)
-        if not _positive(value):
+        if not value > 0.0:
             raise ConfigError(f"{where}.{name}: must be > 0, got {value!r}")
     for name in ("xcg_cbar", "xcg_ref_cbar"):
         value = getattr(params, name)

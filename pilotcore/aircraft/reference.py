@@ -54,9 +54,9 @@ def _alpha_cell(alpha_deg: float) -> tuple[int, int, float]:
     return k, k + _fortran_int(_sign(1.1, da)), da
 
 
-def _lookup_alpha(row: Sequence[float], k: int, l: int, da: float) -> float:
+def _lookup_alpha(row: Sequence[float], k: int, kl: int, da: float) -> float:
     # Book arrays start at alpha index -2 (alpha = -10 deg).
-    a_k, a_l = row[k + 2], row[l + 2]
+    a_k, a_l = row[k + 2], row[kl + 2]
     return a_k + abs(da) * (a_l - a_k)
 
 
@@ -64,13 +64,13 @@ def _bilinear(
     table: Sequence[Sequence[float]], alpha_deg: float, s: float, lo: int, hi: int, offset: int
 ) -> float:
     """The book's 2-D interpolation; ``s`` is the scaled second variable, clamped to [lo, hi]."""
-    k, l, da = _alpha_cell(alpha_deg)
+    k, kl, da = _alpha_cell(alpha_deg)
     m = _fortran_int(s)
     m = max(lo, min(hi, m))
     de = s - m
     n = m + _fortran_int(_sign(1.1, de))
-    v = _lookup_alpha(table[m + offset], k, l, da)
-    w = _lookup_alpha(table[n + offset], k, l, da)
+    v = _lookup_alpha(table[m + offset], k, kl, da)
+    w = _lookup_alpha(table[n + offset], k, kl, da)
     return v + (w - v) * abs(de)
 
 
@@ -139,8 +139,8 @@ def thrust(pow_pct: float, h_ft: float, mach: float) -> float:
 
 def damp(alpha_deg: float) -> list[float]:
     """The nine damping coefficients at ``alpha_deg``, book routine DAMP."""
-    k, l, da = _alpha_cell(alpha_deg)
-    return [_lookup_alpha(row, k, l, da) for row in _DAMP_TABLE]
+    k, kl, da = _alpha_cell(alpha_deg)
+    return [_lookup_alpha(row, k, kl, da) for row in _DAMP_TABLE]
 
 
 def cx(alpha_deg: float, elevator_deg: float) -> float:
@@ -156,21 +156,21 @@ def cy(beta_deg: float, aileron_deg: float, rudder_deg: float) -> float:
 
 
 def cz(alpha_deg: float, beta_deg: float, elevator_deg: float) -> float:
-    k, l, da = _alpha_cell(alpha_deg)
-    s = _lookup_alpha(_CZ_TABLE, k, l, da)
+    k, kl, da = _alpha_cell(alpha_deg)
+    s = _lookup_alpha(_CZ_TABLE, k, kl, da)
     return s * (1.0 - (beta_deg / _CZ_BOOK_DEG_PER_RAD) ** 2) - 0.19 * (elevator_deg / 25.0)
 
 
 def _odd_in_beta(table: Sequence[Sequence[float]], alpha_deg: float, beta_deg: float) -> float:
     """CL and CN: tabulated over |beta| 0..30 deg with the special low-|beta| index of the book."""
-    k, l, da = _alpha_cell(alpha_deg)
+    k, kl, da = _alpha_cell(alpha_deg)
     s = 0.2 * abs(beta_deg)
     m = _fortran_int(s)
     m = 1 if m == 0 else min(m, 5)
     db = s - m
     n = m + _fortran_int(_sign(1.1, db))
-    v = _lookup_alpha(table[m], k, l, da)
-    w = _lookup_alpha(table[n], k, l, da)
+    v = _lookup_alpha(table[m], k, kl, da)
+    w = _lookup_alpha(table[n], k, kl, da)
     return (v + (w - v) * abs(db)) * _sign(1.0, beta_deg)
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.aircraft import f16
-from pilotcore.aircraft.params import AircraftParams, ParamIndex
-from pilotcore.aircraft.state import N_CONTROLS, ControlIndex, StateIndex
+from pilotcore.aircraft.params import N_PARAMS, AircraftParams, ParamIndex
+from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
 from pilotcore.aircraft.trim import TrimResult
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import DepartureError
@@ -55,8 +55,8 @@ class SourceAircraft:
         self.params = params
         self.dt_s = float(dt_s)
         self.t_s = 0.0
-        self._x = np.zeros((0, f16.N_STATES))
-        self._p = np.zeros((0, f16.N_PARAMS))
+        self._x = np.zeros((0, N_STATES))
+        self._p = np.zeros((0, N_PARAMS))
         self._u = np.zeros((0, N_CONTROLS))
         self._nz = np.zeros(0)
         self._work = f16.new_work(0)
@@ -90,8 +90,8 @@ class SourceAircraft:
 
     def reset_states(self, states: FloatArray, commands: FloatArray, params: FloatArray | None = None) -> None:
         """Start from arbitrary states and normalised commands (for replays and tests)."""
-        if states.ndim != 2 or states.shape[1] != f16.N_STATES:
-            raise ValueError(f"states must have shape (N, {f16.N_STATES}), got {states.shape}")
+        if states.ndim != 2 or states.shape[1] != N_STATES:
+            raise ValueError(f"states must have shape (N, {N_STATES}), got {states.shape}")
         n = states.shape[0]
         self._x = np.ascontiguousarray(states, dtype=np.float64).copy()
         self._p = f16.params_matrix(self.params.as_vector(), n) if params is None else params.copy()

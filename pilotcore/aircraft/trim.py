@@ -133,6 +133,14 @@ class _Condition:
     gamma: FloatArray
     g: float
 
+    def subset(self, idx: npt.NDArray[np.intp]) -> _Condition:
+        return _Condition(self.vt[idx], self.h[idx], self.turn_rate[idx], self.pull_up_rate[idx],
+                          self.gamma[idx], self.g)
+
+    def repeat(self, k: int) -> _Condition:
+        """Each point ``k`` times in a row (for the finite-difference batch)."""
+        return self.subset(np.repeat(np.arange(self.vt.size), k))
+
 
 def _states_from_free(z: FloatArray, cond: _Condition) -> FloatArray:
     """Full states from the free variables and the constraints (turn coordination, rate of climb)."""
@@ -180,9 +188,7 @@ def _jacobian(z: FloatArray, cond: _Condition, p: FloatArray) -> FloatArray:
     n = z.shape[0]
     steps = np.eye(_N_FREE) * _STEP_SCALE * 1e-2
     zz = np.concatenate([z[:, None, :] + steps[None], z[:, None, :] - steps[None]], axis=1)
-    rep = _Condition(*(np.repeat(a, 2 * _N_FREE) for a in (cond.vt, cond.h, cond.turn_rate,
-                                                             cond.pull_up_rate, cond.gamma)), cond.g)
-    r = _residuals(zz.reshape(-1, _N_FREE), rep, np.repeat(p, 2 * _N_FREE, axis=0))
+    r = _residuals(zz.reshape(-1, _N_FREE), cond.repeat(2 * _N_FREE), np.repeat(p, 2 * _N_FREE, axis=0))
     r = r.reshape(n, 2 * _N_FREE, _N_FREE)
     return np.transpose((r[:, :_N_FREE] - r[:, _N_FREE:]) / (2.0 * steps.diagonal())[None, :, None], (0, 2, 1))
 
@@ -213,12 +219,12 @@ def _solve(z: FloatArray, cond: _Condition, p: FloatArray) -> tuple[FloatArray, 
         if not active.any():
             break
         idx = np.flatnonzero(active)
-        sub = _Condition(cond.vt[idx], cond.h[idx], cond.turn_rate[idx], cond.pull_up_rate[idx],
-                         cond.gamma[idx], cond.g)
+        sub = cond.subset(idx)
         jac = _jacobian(z[idx], sub, p[idx])
         jtj = np.einsum("nki,nkj->nij", jac, jac)
         jtr = np.einsum("nki,nk->ni", jac, r[idx])
-        damping = mu[idx, None, None] * (np.eye(_N_FREE) * np.maximum(jtj.diagonal(axis1=1, axis2=2), 1e-12)[:, None, :])
+        diagonal = np.maximum(jtj.diagonal(axis1=1, axis2=2), 1e-12)
+        damping = mu[idx, None, None] * (np.eye(_N_FREE) * diagonal[:, None, :])  # Marquardt scaling
         with np.errstate(all="ignore"):
             step = -np.linalg.solve(jtj + damping, jtr[..., None])[..., 0]
         z_new = z[idx] + np.nan_to_num(step)
@@ -284,7 +290,8 @@ def trim(
     :param pull_up_rate_rps: pitch rate of a wings-level pull-up (used when the turn rate is 0).
     :param gamma_rad: flight-path angle (0: level).
     """
-    n = int(np.broadcast(*(np.atleast_1d(v) for v in (vt_fps, h_ft, turn_rate_rps, pull_up_rate_rps, gamma_rad, 0.0 if xcg_cbar is None else xcg_cbar))).size)
+    inputs = (vt_fps, h_ft, turn_rate_rps, pull_up_rate_rps, gamma_rad, 0.0 if xcg_cbar is None else xcg_cbar)
+    n = int(np.broadcast(*(np.atleast_1d(v) for v in inputs)).size)
     cond = _Condition(
         _broadcast(n, vt_fps, "vt_fps"),
         _broadcast(n, h_ft, "h_ft"),
@@ -309,8 +316,7 @@ def trim(
         todo = np.flatnonzero(~(residual < TRIM_TOLERANCE))
         if todo.size == 0:
             break
-        sub = _Condition(cond.vt[todo], cond.h[todo], cond.turn_rate[todo], cond.pull_up_rate[todo],
-                         cond.gamma[todo], cond.g)
+        sub = cond.subset(todo)
         z_try, res_try = _solve(_initial_guess(sub, p[todo], shift_deg * RAD_PER_DEG), sub, p[todo])
         better = res_try < residual[todo]
         z[todo[better]], residual[todo[better]] = z_try[better], res_try[better]
