@@ -78,14 +78,7 @@ class SourceAircraft:
     def reset(self, trims: TrimResult) -> FloatArray:
         """Start every aircraft at its trim (all must have converged); returns the first observation."""
         trims.require_all()
-        n = len(trims)
-        self._x = np.ascontiguousarray(trims.states, dtype=np.float64).copy()
-        self._p = np.ascontiguousarray(trims.params, dtype=np.float64).copy()
-        self._u = normalise_controls(trims.controls, self._p)
-        self._nz = np.array([f16.load_factor_row(self._x[i], self._p[i]) for i in range(n)])
-        self._work = f16.new_work(n)
-        self._stepper = f16.step_parallel if n >= f16.PARALLEL_MIN_BATCH else f16.step_serial
-        self.t_s = 0.0
+        self.reset_states(trims.states, normalise_controls(trims.controls, trims.params), trims.params)
         return self.observation()
 
     def reset_states(self, states: FloatArray, commands: FloatArray, params: FloatArray | None = None) -> None:
@@ -94,7 +87,7 @@ class SourceAircraft:
             raise ValueError(f"states must have shape (N, {N_STATES}), got {states.shape}")
         n = states.shape[0]
         self._x = np.ascontiguousarray(states, dtype=np.float64).copy()
-        self._p = f16.params_matrix(self.params.as_vector(), n) if params is None else params.copy()
+        self._p = f16.params_matrix(self.params.as_vector(), n) if params is None else np.array(params, dtype=np.float64)
         self._u = np.ascontiguousarray(commands, dtype=np.float64).reshape(n, N_CONTROLS).copy()
         self._nz = np.array([f16.load_factor_row(self._x[i], self._p[i]) for i in range(n)])
         self._work = f16.new_work(n)
