@@ -87,7 +87,8 @@ class SourceAircraft:
             raise ValueError(f"states must have shape (N, {N_STATES}), got {states.shape}")
         n = states.shape[0]
         self._x = np.ascontiguousarray(states, dtype=np.float64).copy()
-        self._p = f16.params_matrix(self.params.as_vector(), n) if params is None else np.array(params, dtype=np.float64)
+        default = f16.params_matrix(self.params.as_vector(), n)
+        self._p = default if params is None else np.array(params, dtype=np.float64)
         self._u = np.ascontiguousarray(commands, dtype=np.float64).reshape(n, N_CONTROLS).copy()
         self._nz = np.array([f16.load_factor_row(self._x[i], self._p[i]) for i in range(n)])
         self._work = f16.new_work(n)
