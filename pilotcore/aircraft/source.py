@@ -13,7 +13,7 @@ import numpy.typing as npt
 from pilotcore.aircraft import f16
 from pilotcore.aircraft.params import N_PARAMS, AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
-from pilotcore.aircraft.trim import TrimResult
+from pilotcore.aircraft.trim import TrimResult, trim
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import DepartureError
 
@@ -58,6 +58,7 @@ class SourceAircraft:
         self._x = np.zeros((0, N_STATES))
         self._p = np.zeros((0, N_PARAMS))
         self._u = np.zeros((0, N_CONTROLS))
+        self._trim_commands = self._u
         self._nz = np.zeros(0)
         self._work = f16.new_work(0)
         self._stepper = f16.step_serial
@@ -81,6 +82,15 @@ class SourceAircraft:
         self.reset_states(trims.states, normalise_controls(trims.controls, trims.params), trims.params)
         return self.observation()
 
+    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> FloatArray:
+        """Trim wings level at each (vt, h) and start there; raises TrimError for an untrimmable point."""
+        return self.reset(trim(self.params, vt_fps, h_ft))
+
+    @property
+    def trim_commands(self) -> FloatArray:
+        """Normalised commands at the last reset (those that hold the trims)."""
+        return self._trim_commands.copy()
+
     def reset_states(self, states: FloatArray, commands: FloatArray, params: FloatArray | None = None) -> None:
         """Start from arbitrary states and normalised commands (for replays and tests)."""
         if states.ndim != 2 or states.shape[1] != N_STATES:
@@ -90,6 +100,7 @@ class SourceAircraft:
         default = f16.params_matrix(self.params.as_vector(), n)
         self._p = default if params is None else np.array(params, dtype=np.float64)
         self._u = np.ascontiguousarray(commands, dtype=np.float64).reshape(n, N_CONTROLS).copy()
+        self._trim_commands = self._u.copy()
         self._nz = np.array([f16.load_factor_row(self._x[i], self._p[i]) for i in range(n)])
         self._work = f16.new_work(n)
         self._stepper = f16.step_parallel if n >= f16.PARALLEL_MIN_BATCH else f16.step_serial

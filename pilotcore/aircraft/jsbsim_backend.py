@@ -1,0 +1,236 @@
+"""The target aircraft: JSBSim (PyPI ``jsbsim``) driven only through its inputs and outputs.
+
+A batch of N independent ``FGFDMExec`` instances behind the same interface as the source: reset to trims,
+step normalised commands, observe the 18-column table. Default model ``f16`` with ``fcs/fbw-override=1``, so
+the inputs are surface commands like the source's. Facts and pitfalls: ``../shared/reference/jsbsim.md``.
+
+Design parameters (empty weight, inertia, CG) are changed the way a designer would: the model's XML is copied
+into a cache folder with its ``mass_balance`` edited, and JSBSim loads that copy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pilotcore.config import from_mapping
+from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.errors import ConfigError, TrimError
+
+FloatArray = npt.NDArray[np.float64]
+
+# Normalised command -> JSBSim property and the sign that maps our convention (the book's) onto JSBSim's:
+# positive aileron rolls left in the book and right in JSBSim.
+_COMMANDS = (
+    ("fcs/throttle-cmd-norm", 1.0),
+    ("fcs/elevator-cmd-norm", 1.0),
+    ("fcs/aileron-cmd-norm", -1.0),
+    ("fcs/rudder-cmd-norm", 1.0),
+)
+_STATE_PROPERTIES = (
+    (ObsIndex.VT_FPS, "velocities/vt-fps"),
+    (ObsIndex.ALPHA_RAD, "aero/alpha-rad"),
+    (ObsIndex.BETA_RAD, "aero/beta-rad"),
+    (ObsIndex.PHI_RAD, "attitude/phi-rad"),
+    (ObsIndex.THETA_RAD, "attitude/theta-rad"),
+    (ObsIndex.PSI_RAD, "attitude/psi-rad"),
+    (ObsIndex.P_RPS, "velocities/p-rad_sec"),
+    (ObsIndex.Q_RPS, "velocities/q-rad_sec"),
+    (ObsIndex.R_RPS, "velocities/r-rad_sec"),
+    (ObsIndex.PN_FT, "position/from-start-neu-n-ft"),
+    (ObsIndex.PE_FT, "position/from-start-neu-e-ft"),
+    (ObsIndex.H_FT, "position/h-sl-ft"),
+    (ObsIndex.NZ_G, "accelerations/Nz"),
+)
+SURFACE_LIMITS_DEG = (25.0, 21.5, 30.0)
+"""Degrees that a normalised command of 1 stands for in the control columns (the f16's travel: 0.436,
+0.375 and 0.524 rad), so that source and target tables read alike."""
+_TRIM_TABS = (("fcs/pitch-trim-cmd-norm", 1), ("fcs/roll-trim-cmd-norm", 2), ("fcs/yaw-trim-cmd-norm", 3))
+
+
+@dataclass(frozen=True)
+class TargetParams:
+    """A JSBSim aircraft and its design-parameter changes (``params.yaml: aircraft.target``)."""
+
+    model: str = "f16"
+    """A model shipped with PyPI jsbsim (f16, f15, T38, A4, ...)."""
+    fbw_override: bool = True
+    """f16 only: route stick to surfaces (surface commands like the source's) instead of the FBW laws."""
+    empty_weight_lbf: float = 0.0
+    """0 keeps the model's own; otherwise the new ``mass_balance/emptywt``."""
+    ixx_slugft2: float = 0.0
+    iyy_slugft2: float = 0.0
+    izz_slugft2: float = 0.0
+    ixz_slugft2: float = 0.0
+    """Inertias of the empty aircraft as in the model's XML (0 keeps the model's; ixz keeps its sign)."""
+
+    def validate(self, where: str) -> None:
+        for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2"):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(f"{where}.{name}: must be > 0 (or 0 to keep the model's), got {getattr(self, name)}")
+        if not (jsbsim_root() / "aircraft" / self.model / f"{self.model}.xml").exists():
+            raise ConfigError(f"{where}.model: no JSBSim model '{self.model}' in the installed jsbsim")
+
+    @property
+    def changes_mass(self) -> bool:
+        return any(getattr(self, n) != 0.0 for n in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2",
+                                                      "izz_slugft2", "ixz_slugft2"))
+
+    def content_hash(self) -> str:
+        payload = json.dumps(self.__dict__, sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_mapping(cls, mapping: Any, where: str) -> TargetParams:
+        return from_mapping(cls, mapping, where)
+
+
+def jsbsim_root() -> Path:
+    os.environ.setdefault("JSBSIM_DEBUG", "0")
+    import jsbsim
+
+    return Path(jsbsim.get_default_root_dir())
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("PILOTCORE_CACHE", Path.home() / ".cache" / "pilotcore")) / "jsbsim"
+
+
+def _modified_aircraft_path(params: TargetParams) -> Path:
+    """A copy of the model folder with its mass_balance edited; returns the folder holding ``aircraft``."""
+    target = _cache_dir() / params.content_hash()
+    model_dir = target / "aircraft" / params.model
+    xml_path = model_dir / f"{params.model}.xml"
+    if xml_path.exists():
+        return target
+    staging = target.with_name(target.name + f".tmp-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(jsbsim_root() / "aircraft" / params.model, staging / "aircraft" / params.model)
+    tree = ET.parse(staging / "aircraft" / params.model / f"{params.model}.xml")
+    mass = tree.getroot().find("mass_balance")
+    if mass is None:
+        raise ConfigError(f"jsbsim model {params.model}: no mass_balance section to edit")
+    for tag, value in (("emptywt", params.empty_weight_lbf), ("ixx", params.ixx_slugft2),
+                       ("iyy", params.iyy_slugft2), ("izz", params.izz_slugft2), ("ixz", params.ixz_slugft2)):
+        node = mass.find(tag)
+        if value != 0.0 and node is not None:
+            node.text = f" {value!r} "
+    tree.write(staging / "aircraft" / params.model / f"{params.model}.xml")
+    try:
+        os.replace(staging, target)  # atomic: another process may have won the race, which is fine
+    except OSError:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target
+
+
+def new_fdm(params: TargetParams, vt_fps: float, h_ft: float) -> Any:
+    """A quiet, trimmed JSBSim instance with fuel frozen and trim tabs folded into the commands."""
+    os.environ.setdefault("JSBSIM_DEBUG", "0")
+    import jsbsim
+
+    fdm = jsbsim.FGFDMExec(str(jsbsim_root()))
+    if params.changes_mass:
+        fdm.set_aircraft_path(str(_modified_aircraft_path(params) / "aircraft"))
+    fdm.load_model(params.model)
+    fdm["ic/h-sl-ft"] = h_ft
+    fdm["ic/vt-fps"] = vt_fps
+    fdm["ic/psi-true-deg"] = 0.0
+    fdm["ic/gamma-deg"] = 0.0
+    fdm["ic/terrain-elevation-ft"] = min(0.0, h_ft - 5000.0)  # trimming on the ground fails
+    if params.model == "f16":
+        fdm["fcs/fbw-override"] = 1 if params.fbw_override else 0
+    fdm["propulsion/set-running"] = -1
+    fdm.run_ic()
+    try:
+        fdm["simulation/do_simple_trim"] = 1
+    except jsbsim.TrimFailureError as exc:
+        raise TrimError(f"jsbsim:{params.model}: cannot trim at vt={vt_fps:g} ft/s h={h_ft:g} ft ({exc})") from exc
+    fdm["propulsion/fuel_freeze"] = 1
+    for tab, command in _TRIM_TABS:  # both in JSBSim's own sign convention
+        prop = _COMMANDS[command][0]
+        fdm[prop] = fdm[prop] + fdm[tab]
+        fdm[tab] = 0.0
+    return fdm
+
+
+class JSBSimAircraft:
+    """N independent JSBSim instances of one target; the same interface as :class:`SourceAircraft`.
+
+    :param params: which model and which design-parameter changes.
+    :param dt_s: JSBSim's integration step (the model's default is 1/120 s).
+    """
+
+    def __init__(self, params: TargetParams, dt_s: float = 1.0 / 120.0) -> None:
+        self.params = params
+        self.name = f"jsbsim:{params.model}"
+        self.dt_s = float(dt_s)
+        self.t_s = 0.0
+        self._fdms: list[Any] = []
+        self._commands = np.zeros((0, 4))
+        self._writes: list[list[Any]] = []
+        self._reads: list[list[Any]] = []
+        self._psi = np.zeros(0)
+
+    @property
+    def n(self) -> int:
+        return len(self._fdms)
+
+    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> FloatArray:
+        """Build and trim one instance per point (wings level); returns the first observation."""
+        vt, h = np.broadcast_arrays(np.atleast_1d(np.asarray(vt_fps, float)), np.atleast_1d(np.asarray(h_ft, float)))
+        self._fdms = [new_fdm(self.params, float(v), float(a)) for v, a in zip(vt, h, strict=True)]
+        for fdm in self._fdms:
+            fdm.set_dt(self.dt_s)
+        manager = [fdm.get_property_manager() for fdm in self._fdms]
+        self._writes = [[pm.get_node(prop) for prop, _ in _COMMANDS] for pm in manager]
+        self._reads = [[pm.get_node(prop) for _, prop in _STATE_PROPERTIES] for pm in manager]
+        signs = np.array([sign for _, sign in _COMMANDS])
+        self._commands = np.array([[node.get_double_value() for node in w] for w in self._writes]) * signs
+        self.t_s = 0.0
+        self._psi = np.array([reads[5].get_double_value() for reads in self._reads])
+        self._psi = (self._psi + np.pi) % (2.0 * np.pi) - np.pi
+        return self.observation()
+
+    @property
+    def trim_commands(self) -> FloatArray:
+        """Normalised commands that hold the trims (after :meth:`reset_to`)."""
+        return self._commands.copy()
+
+    def hold(self, commands: FloatArray) -> None:
+        self._commands = np.array(commands, dtype=np.float64).reshape(self.n, 4)
+
+    def step(self, commands: FloatArray, n_steps: int = 1) -> None:
+        """Hold the normalised ``commands`` (N, 4) for ``n_steps`` JSBSim steps."""
+        if commands.shape != (self.n, 4):
+            raise ValueError(f"commands must have shape {(self.n, 4)}, got {commands.shape}")
+        self.hold(commands)
+        clipped = np.clip(commands, [0.0, -1.0, -1.0, -1.0], 1.0)
+        for fdm, writes, row in zip(self._fdms, self._writes, clipped, strict=True):
+            for node, (_, sign), value in zip(writes, _COMMANDS, row, strict=True):
+                node.set_double_value(float(value) * sign)
+            for _ in range(n_steps):
+                fdm.run()
+        self.t_s += self.dt_s * n_steps
+
+    def observation(self) -> FloatArray:
+        obs = np.empty((self.n, N_OBSERVATION_COLUMNS))
+        obs[:, ObsIndex.T_S] = self.t_s
+        for i, reads in enumerate(self._reads):
+            for (column, _), node in zip(_STATE_PROPERTIES, reads, strict=True):
+                obs[i, column] = node.get_double_value()
+        # JSBSim wraps heading to [0, 2 pi); unwrap against the last observation, as the source integrates it.
+        self._psi = self._psi + (obs[:, ObsIndex.PSI_RAD] - self._psi + np.pi) % (2.0 * np.pi) - np.pi
+        obs[:, ObsIndex.PSI_RAD] = self._psi
+        clipped = np.clip(self._commands, [0.0, -1.0, -1.0, -1.0], 1.0)
+        obs[:, ObsIndex.THROTTLE] = clipped[:, 0]
+        obs[:, ObsIndex.ELEVATOR_DEG :] = clipped[:, 1:] * SURFACE_LIMITS_DEG
+        return obs

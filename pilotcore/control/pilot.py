@@ -1,0 +1,216 @@
+"""A synthetic, human-like pilot that flies a maneuver definition on any aircraft from its outputs alone.
+
+It stands in for the paper's real pilots (we have no proprietary pilot data): it sees only the 18-column
+observation, delayed by a reaction time; decides the body rates it wants from the maneuver's phase (bank
+angle or schedule, load factor, pitch hold, level-off, coordinated yaw); moves the stick with rate feedback
+scaled by dynamic pressure, as a pilot adapts stick throw to speed; and its hand is a neuromuscular first-order
+lag with a small seeded tremor. Tracking is deliberately imperfect (moderate gains, delay): the demonstrations
+look flown, not computed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.maneuvers import Assessment, Maneuver, Phase, assess, wrap_deg
+from pilotcore.units import DEG_PER_RAD, G0_FPS2, RAD_PER_DEG
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    """The pilot model's parameters (``params.yaml: demos.pilot``)."""
+
+    reaction_delay_s: float = 0.15
+    neuromuscular_lag_s: float = 0.08
+    tremor_std: float = 0.004
+    """Standard deviation of the stick tremor, normalised stick units."""
+    tremor_correlation_s: float = 0.15
+    roll_gain_rps_per_rad: float = 2.0
+    max_roll_rate_rps: float = 2.0
+    pitch_attitude_gain: float = 1.0
+    nz_gain: float = 1.0
+    stick_roll: float = 0.15
+    """Aileron (normalised) per rad/s of roll-rate error at the reference dynamic pressure."""
+    stick_pitch: float = 0.3
+    stick_pitch_integral: float = 0.1
+    stick_yaw: float = 0.6
+    stick_sideslip: float = 2.0
+    reference_qbar_psf: float = 370.0
+    """Dynamic pressure the stick gains are set for (750 ft/s at 15,000 ft); scaled by qbar_ref / qbar."""
+    throttle_rate_per_s: float = 0.8
+
+
+@dataclass
+class _Memory:
+    phase: int = 0
+    phase_start_s: float = 0.0
+    psi0: float = 0.0
+    theta_hold: float = 0.0
+    level_since_s: float | None = None
+    integral_q: float = 0.0
+    stick: FloatArray = field(default_factory=lambda: np.zeros(4))
+    tremor: FloatArray = field(default_factory=lambda: np.zeros(3))
+    log: list[tuple[float, str]] = field(default_factory=list)
+
+
+def _qbar_psf(vt_fps: float, h_ft: float) -> float:
+    tfac = max(1.0 - 0.703e-5 * h_ft, 0.2)
+    return 0.5 * 2.377e-3 * tfac**4.14 * vt_fps * vt_fps
+
+
+class SyntheticPilot:
+    """Flies one maneuver; call :meth:`act` once per control period with the latest observation."""
+
+    def __init__(self, maneuver: Maneuver, config: PilotConfig, trim_commands: FloatArray, dt_s: float,
+                 seed: int) -> None:
+        self.maneuver, self.config, self.dt_s = maneuver, config, dt_s
+        self.trim = np.asarray(trim_commands, dtype=np.float64).copy()
+        self.rng = np.random.default_rng(seed)
+        self.memory = _Memory(stick=self.trim.copy())
+        self.delay = deque(maxlen=max(1, round(config.reaction_delay_s / dt_s) + 1))
+        self.done = False
+
+    @property
+    def phase(self) -> Phase:
+        return self.maneuver.phases[self.memory.phase]
+
+    def _enter_phase(self, k: int, seen: FloatArray) -> None:
+        self.memory.phase = k
+        self.memory.phase_start_s = float(seen[ObsIndex.T_S])
+        self.memory.theta_hold = float(seen[ObsIndex.THETA_RAD])
+        self.memory.level_since_s = None
+        self.memory.log.append((self.memory.phase_start_s, self.maneuver.phases[k].name))
+
+    def _phase_over(self, seen: FloatArray, heading_change_deg: float) -> bool:
+        phase, t = self.phase, float(seen[ObsIndex.T_S])
+        elapsed = t - self.memory.phase_start_s
+        if elapsed < phase.min_duration_s:
+            return False
+        if elapsed >= phase.max_duration_s:
+            return True
+        bank = float(wrap_deg(seen[ObsIndex.PHI_RAD] * DEG_PER_RAD))
+        theta = seen[ObsIndex.THETA_RAD] * DEG_PER_RAD
+        if phase.exit_bank_within_deg is not None:
+            target = phase.bank_target_deg(heading_change_deg)
+            if abs(float(wrap_deg(bank - target))) < phase.exit_bank_within_deg:
+                return True
+        if phase.exit_heading_change_deg is not None and heading_change_deg >= phase.exit_heading_change_deg:
+            return True
+        if phase.exit_upright_climbing and abs(bank) < 60.0 and theta >= 0.0 and heading_change_deg > 120.0:
+            return True
+        if phase.exit_level_s is not None:
+            if abs(bank) < 10.0 and abs(theta - seen[ObsIndex.ALPHA_RAD] * DEG_PER_RAD) < 5.0:
+                if self.memory.level_since_s is None:
+                    self.memory.level_since_s = t
+                return t - self.memory.level_since_s >= phase.exit_level_s
+            self.memory.level_since_s = None
+        return False
+
+    def _rate_targets(self, seen: FloatArray, heading_change_deg: float) -> tuple[float, float, float]:
+        cfg, phase = self.config, self.phase
+        phi, theta = seen[ObsIndex.PHI_RAD], seen[ObsIndex.THETA_RAD]
+        vt, r = max(seen[ObsIndex.VT_FPS], 100.0), seen[ObsIndex.R_RPS]
+        if phase.roll == "bank":
+            error = float(wrap_deg(phase.bank_target_deg(heading_change_deg) - phi * DEG_PER_RAD)) * RAD_PER_DEG
+            p_cmd = float(np.clip(cfg.roll_gain_rps_per_rad * error, -cfg.max_roll_rate_rps, cfg.max_roll_rate_rps))
+        else:
+            p_cmd = 0.0
+        cos_phi = math.cos(phi)
+        if phase.pitch == "nz":
+            nz_error = phase.nz_g - seen[ObsIndex.NZ_G]
+            q_cmd = G0_FPS2 * (phase.nz_g - math.cos(theta) * cos_phi + cfg.nz_gain * nz_error) / vt
+        else:
+            theta_target = self.memory.theta_hold if phase.pitch == "hold_pitch" else seen[ObsIndex.ALPHA_RAD]
+            theta_dot = cfg.pitch_attitude_gain * (theta_target - theta)
+            q_cmd = (theta_dot + r * math.sin(phi)) / math.copysign(max(abs(cos_phi), 0.3), cos_phi)
+        r_cmd = G0_FPS2 * math.sin(phi) * math.cos(theta) / vt  # coordinated turn
+        return p_cmd, q_cmd, r_cmd
+
+    def act(self, observation: FloatArray) -> FloatArray:
+        """Normalised commands (throttle, elevator, aileron, rudder) for the next control period."""
+        self.delay.append(np.array(observation, dtype=np.float64))
+        seen = self.delay[0]  # what the pilot has perceived by now
+        if not self.memory.log:
+            self.memory.psi0 = float(seen[ObsIndex.PSI_RAD])
+            self._enter_phase(0, seen)
+        heading_change = abs(float(seen[ObsIndex.PSI_RAD]) - self.memory.psi0) * DEG_PER_RAD
+        while not self.done and self._phase_over(seen, heading_change):
+            if self.memory.phase + 1 == len(self.maneuver.phases):
+                self.done = True
+            else:
+                self._enter_phase(self.memory.phase + 1, seen)
+        cfg = self.config
+        p_cmd, q_cmd, r_cmd = self._rate_targets(seen, heading_change)
+        scale = float(np.clip(cfg.reference_qbar_psf / _qbar_psf(seen[ObsIndex.VT_FPS], seen[ObsIndex.H_FT]),
+                              0.3, 4.0))
+        q_error = q_cmd - seen[ObsIndex.Q_RPS]
+        self.memory.integral_q = float(np.clip(self.memory.integral_q + q_error * self.dt_s, -0.5, 0.5))
+        wanted = np.empty(4)
+        throttle = self.memory.stick[0]
+        step = cfg.throttle_rate_per_s * self.dt_s
+        wanted[0] = throttle + np.clip(self.phase.throttle - throttle, -step, step)
+        # Positive elevator is nose down and positive aileron rolls left (the book's signs); positive rudder
+        # yaws left, and sideslip is flown out with the rudder.
+        wanted[1] = self.trim[1] - scale * (cfg.stick_pitch * q_error + cfg.stick_pitch_integral * self.memory.integral_q)
+        wanted[2] = self.trim[2] - scale * cfg.stick_roll * (p_cmd - seen[ObsIndex.P_RPS])
+        wanted[3] = self.trim[3] - scale * (cfg.stick_yaw * (r_cmd - seen[ObsIndex.R_RPS])
+                                            + cfg.stick_sideslip * seen[ObsIndex.BETA_RAD])
+        a = math.exp(-self.dt_s / cfg.tremor_correlation_s)
+        self.memory.tremor = a * self.memory.tremor + math.sqrt(1 - a * a) * cfg.tremor_std * self.rng.standard_normal(3)
+        wanted[1:] += self.memory.tremor
+        lag = 1.0 - math.exp(-self.dt_s / cfg.neuromuscular_lag_s)
+        stick = self.memory.stick
+        stick[1:] += lag * (wanted[1:] - stick[1:])
+        stick[0] = wanted[0]
+        return np.clip(stick, [0.0, -1.0, -1.0, -1.0], 1.0)
+
+
+@dataclass(frozen=True)
+class Flight:
+    table: FloatArray
+    """(K, 18) observations with the commands applied from each row to the next."""
+    assessment: Assessment
+    phases: tuple[tuple[float, str], ...]
+    departed: str
+
+
+def fly(aircraft: object, maneuver: Maneuver, vt_fps: float, h_ft: float, config: PilotConfig, seed: int,
+        control_dt_s: float = 0.05, max_duration_s: float = 90.0) -> Flight:
+    """Trim ``aircraft`` at (vt, h) and let the synthetic pilot fly ``maneuver``; one aircraft."""
+    obs = aircraft.reset_to(vt_fps, h_ft)[0]  # type: ignore[attr-defined]
+    sub = max(1, round(control_dt_s / aircraft.dt_s))  # type: ignore[attr-defined]
+    pilot = SyntheticPilot(maneuver, config, aircraft.trim_commands[0], sub * aircraft.dt_s, seed)  # type: ignore[attr-defined]
+    rows, departed = [], ""
+    for _ in range(round(max_duration_s / (sub * aircraft.dt_s))):  # type: ignore[attr-defined]
+        command = pilot.act(obs)
+        aircraft.hold(command[None, :])  # type: ignore[attr-defined]
+        rows.append(aircraft.observation()[0])  # the state now and the command applied from now on  # type: ignore[attr-defined]
+        if pilot.done:
+            break
+        aircraft.step(command[None, :], n_steps=sub)  # type: ignore[attr-defined]
+        obs = aircraft.observation()[0]  # type: ignore[attr-defined]
+        departed = _departure(obs)
+        if departed:
+            break
+    table = np.array(rows).reshape(-1, N_OBSERVATION_COLUMNS)
+    return Flight(table, assess(maneuver, table), tuple(pilot.memory.log), departed)
+
+
+def _departure(obs: FloatArray) -> str:
+    if not np.all(np.isfinite(obs)):
+        return "state is not finite"
+    if obs[ObsIndex.VT_FPS] < 150.0:
+        return f"airspeed {obs[ObsIndex.VT_FPS]:.0f} ft/s"
+    if abs(obs[ObsIndex.ALPHA_RAD]) > 40.0 * RAD_PER_DEG:
+        return f"alpha {obs[ObsIndex.ALPHA_RAD] * DEG_PER_RAD:.0f} deg"
+    if obs[ObsIndex.H_FT] < 0.0:
+        return "hit the ground"
+    return ""
