@@ -26,6 +26,7 @@ pipeline: install
 	dvc repro
 
 test: install
+	dvc pull --quiet datasets.dvc
 	$(PY) -m pytest -q
 
 lint: install

@@ -26,6 +26,21 @@ aircraft:
     aileron_rate_limit_dps: 80.0
     rudder_rate_limit_dps: 120.0
 
+  # Target: JSBSim's F-16 as a black box, surface commands through fcs/fbw-override (0: keep the model's).
+  target:
+    model: f16
+    fbw_override: true
+  # Updated target: heavier by 20 % of the f16's gross weight (20,630 lb: +4,126 lb on the empty weight),
+  # with the empty-aircraft inertias scaled by the same 1.2.
+  updated_target:
+    model: f16
+    fbw_override: true
+    empty_weight_lbf: 21526.0
+    ixx_slugft2: 11395.2
+    iyy_slugft2: 66976.8
+    izz_slugft2: 75720.0
+    ixz_slugft2: -1178.4
+
 sim:
   dt_s: 0.01
 
@@ -38,3 +53,22 @@ sweep:
 bench:
   batch_sizes: [1, 64, 1024, 4096, 16384]
   min_seconds: 1.0
+
+demos:
+  # Synthetic-pilot demonstrations on the target (datasets/demos); the first trim is the transfer demo.
+  aircraft: target
+  maneuvers: [split_s, chandelle]
+  vt_fps: [750.0, 650.0, 700.0]
+  h_ft: [15000.0, 14000.0, 16000.0]
+  seed: 2026
+  sample_dt_s: 0.05
+  min_samples: 100
+  pilot:
+    reaction_delay_s: 0.15
+    neuromuscular_lag_s: 0.08
+    tremor_std: 0.004
+
+references:
+  # P, Q, R and throttle references from each demo: zero-phase Gaussian smoothing, resampled to dt_s.
+  smoothing_s: 0.1
+  dt_s: 0.01

@@ -20,12 +20,15 @@ from pilotcore.errors import PilotcoreError
 app = typer.Typer(help="pilotcore: pilot models for agile aircraft.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (ratios against a baseline measured in the same run).")
 app.add_typer(bench_app, name="bench")
+demos_app = typer.Typer(help="Pilot demonstrations: record with the synthetic pilot, validate your own.")
+app.add_typer(demos_app, name="demos")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 ParamsOption = Annotated[Path, typer.Option("--params", help="params.yaml to read.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
-AircraftOption = Annotated[str, typer.Option("--aircraft", help="Aircraft: source or f16.")]
+AircraftOption = Annotated[str, typer.Option(
+    "--aircraft", help="source (f16), or for trim also target, updated_target, jsbsim:<model>.")]
 VtOption = Annotated[float, typer.Option("--vt-fps", help="True airspeed of the trim, ft/s.")]
 HOption = Annotated[float, typer.Option("--h-ft", help="Altitude of the trim, ft.")]
 XcgOption = Annotated[float | None, typer.Option("--xcg", help="CG position, fraction of mean chord.")]
@@ -82,6 +85,9 @@ def trim_command(
     """Trim the aircraft at one flight condition (wings level, coordinated turn or pull-up)."""
     from pilotcore.aircraft.trim import trim
 
+    if aircraft not in _SOURCE_NAMES:
+        _trim_black_box(aircraft, vt_fps, h_ft, params, as_json)
+        return
     result = trim(
         _source_params(aircraft, params), vt_fps, h_ft, xcg_cbar=xcg,
         turn_rate_rps=turn_rate_rps, pull_up_rate_rps=pull_up_rate_rps,
@@ -95,6 +101,25 @@ def trim_command(
     if not result.converged[0]:
         typer.echo(f"error: cannot trim at vt={vt_fps:g} ft/s h={h_ft:g} ft: {result.reasons[0]}", err=True)
         raise typer.Exit(code=1)
+
+
+def _trim_black_box(aircraft: str, vt_fps: float, h_ft: float, params: Path, as_json: bool) -> None:
+    """A JSBSim target trims itself (wings level); we report what its outputs show."""
+    from pilotcore.aircraft.factory import make_aircraft
+    from pilotcore.config import load_params
+    from pilotcore.data.schema import OBSERVATION_COLUMNS
+
+    obs = make_aircraft(aircraft, load_params(params)).reset_to(vt_fps, h_ft)[0]
+    row = dict(zip(OBSERVATION_COLUMNS, obs.tolist(), strict=True))
+    keys = ("throttle", "elevator_deg", "aileron_deg", "rudder_deg", "alpha_rad", "beta_rad", "phi_rad",
+            "theta_rad", "p_rps", "q_rps", "r_rps", "vt_fps", "h_ft")
+    payload: dict[str, Any] = {"converged": True, "aircraft": aircraft, "residual": None,
+                               **{k: row[k] for k in keys}}
+    if as_json:
+        _print_json(payload)
+    else:
+        for key, value in payload.items():
+            typer.echo(f"{key:>14}: {value}")
 
 
 @app.command("sim")
@@ -193,11 +218,145 @@ def bench_sim_command(
                    f"{row['aircraft_steps_per_s'] / reference:>9.1f} {row['peak_rss_mb']:>12.0f}")
     for row in result["jsbsim"]:
         typer.echo(f"{'jsbsim:' + row['model']:>10} {row['n']:>6} {row['aircraft_steps_per_s']:>14,.0f} {1.0:>9.1f}")
+    for row in result["jsbsim_interface"]:
+        typer.echo(f"{'target':>10} {row['n']:>6} {row['aircraft_steps_per_s']:>14,.0f} "
+                   f"{row['aircraft_steps_per_s'] / reference:>9.2f}   (JSBSim through JSBSimAircraft)")
     typer.echo(f"second process start: {result['process_start']['second_process_s']:.2f} s")
 
 
 def main() -> None:
     app()
+
+
+
+
+def _limits(project: Any) -> Any:
+    from pilotcore.data.demos import Limits
+
+    return Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
+
+
+@demos_app.command("record")
+@_friendly_errors
+def demos_record_command(
+    maneuver: Annotated[str, typer.Option("--maneuver", help="split_s or chandelle.")],
+    vt_fps: VtOption,
+    h_ft: HOption,
+    out: Annotated[Path, typer.Option("--out", help="Output Parquet.")],
+    aircraft: Annotated[str, typer.Option("--aircraft", help="source, target, updated_target, jsbsim:<model>.")]
+    = "target",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the pilot's tremor.")] = 0,
+    allow_incomplete: Annotated[bool, typer.Option("--allow-incomplete", help="Write even if not completed.")]
+    = False,
+    params: ParamsOption = Path("params.yaml"),
+    as_json: JsonOption = False,
+) -> None:
+    """Fly one maneuver with the synthetic pilot and write it as a demonstration."""
+    from pilotcore.aircraft.factory import make_aircraft
+    from pilotcore.config import load_params
+    from pilotcore.control.recording import record, write_recorded
+
+    project = load_params(params)
+    flight, meta = record(make_aircraft(aircraft, project), maneuver, vt_fps, h_ft, project.demos.pilot, seed,
+                          project.demos.sample_dt_s)
+    write_recorded(flight, meta, out, _limits(project), allow_incomplete)
+    summary = {"out": str(out), "rows": int(flight.table.shape[0]), "completed": meta["completed"],
+               "assessment": meta["assessment"], "phases": meta["phases"]}
+    if as_json:
+        _print_json(summary)
+    else:
+        typer.echo(f"{maneuver} on {aircraft} at {vt_fps:g} ft/s {h_ft:g} ft: "
+                   f"{'completed' if meta['completed'] else 'NOT completed'}, {summary['rows']} samples -> {out}")
+
+
+@demos_app.command("record-set")
+@_friendly_errors
+def demos_record_set_command(
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder of the demonstration set.")] = Path("datasets/demos"),
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """Record the whole demonstration set of params.yaml (every maneuver at every demo trim)."""
+    from pilotcore.aircraft.factory import make_aircraft
+    from pilotcore.config import load_params
+    from pilotcore.control.recording import demo_name, record, write_recorded
+
+    project = load_params(params)
+    demos = project.demos
+    for i, maneuver in enumerate(demos.maneuvers):
+        for j, (vt, h) in enumerate(demos.trims()):
+            flight, meta = record(make_aircraft(demos.aircraft, project), maneuver, vt, h, demos.pilot,
+                                  demos.seed + 100 * i + j, demos.sample_dt_s)
+            path = write_recorded(flight, meta, out_dir / f"{demo_name(maneuver, vt, h)}.parquet", _limits(project))
+            typer.echo(f"{path}: {flight.table.shape[0]} samples, heading change "
+                       f"{flight.assessment.heading_change_deg:.0f} deg, altitude change "
+                       f"{flight.assessment.altitude_change_ft:+.0f} ft")
+
+
+def _expand(paths: list[Path]) -> list[Path]:
+    out: list[Path] = []
+    for path in paths:
+        out += sorted([*path.glob("**/*.parquet"), *path.glob("**/*.csv")]) if path.is_dir() else [path]
+    return out
+
+
+@demos_app.command("validate")
+@_friendly_errors
+def demos_validate_command(
+    paths: Annotated[list[Path], typer.Argument(help="Demonstration files or folders (.parquet, .csv).")],
+    params: ParamsOption = Path("params.yaml"),
+    as_json: JsonOption = False,
+) -> None:
+    """Check demonstrations against the schema; one line per problem (file, column, row); exit 1 if any."""
+    from pilotcore.config import load_params
+    from pilotcore.data.demos import validate
+
+    limits = _limits(load_params(params))
+    files = _expand(paths)
+    report = {str(f): validate(f, limits) for f in files}
+    problems = [line for lines in report.values() for line in lines]
+    if as_json:
+        _print_json({"files": len(files), "valid": sum(not v for v in report.values()), "problems": problems})
+    else:
+        for line in problems:
+            typer.echo(line, err=True)
+        typer.echo(f"{len(files) - sum(bool(v) for v in report.values())} of {len(files)} files valid")
+    if problems or not files:
+        raise typer.Exit(code=1)
+
+
+@app.command("references")
+@_friendly_errors
+def references_command(
+    demos: Annotated[Path, typer.Option("--demos", help="Folder of demonstrations.")] = Path("datasets/demos"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("data/references"),
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """Stage ``references``: the P, Q, R and throttle references of every demonstration."""
+    from pilotcore.config import load_params
+    from pilotcore.maneuvers.reference import write_references
+
+    project = load_params(params)
+    written = write_references(_expand([demos]), out_dir, project.references, _limits(project))
+    typer.echo(f"wrote {len(written)} references to {out_dir}")
+
+
+@demos_app.command("plot")
+@_friendly_errors
+def demos_plot_command(
+    paths: Annotated[list[Path], typer.Argument(help="Demonstration files or folders.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder of the PNG figures.")] = Path("reports/demos"),
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """One PNG per demonstration: 3-D path, attitude, body rates, controls."""
+    from pilotcore.config import load_params
+    from pilotcore.data.demos import read_demo
+    from pilotcore.evaluate.figures import plot_flight
+
+    limits = _limits(load_params(params))
+    for path in _expand(paths):
+        observations, meta = read_demo(path, limits)
+        title = f"{meta.get('maneuver', path.stem)} on {meta.get('aircraft', '?')} ({meta.get('producer', '?')})"
+        typer.echo(str(plot_flight(observations, title, out_dir / f"{path.stem}.png")))
 
 
 if __name__ == "__main__":

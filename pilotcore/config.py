@@ -140,7 +140,41 @@ class BenchConfig:
             raise ConfigError(f"{where}.min_seconds: must be > 0, got {self.min_seconds!r}")
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench")
+@dataclass(frozen=True)
+class DemosConfig:
+    """The demonstration set flown by the synthetic pilot on the target (``datasets/demos``)."""
+
+    aircraft: str = "target"
+    maneuvers: tuple[str, ...] = ("split_s", "chandelle")
+    vt_fps: tuple[float, ...] = (750.0, 650.0, 700.0)
+    """Trim airspeeds of the demos, paired one to one with ``h_ft``; the first pair is the transfer demo."""
+    h_ft: tuple[float, ...] = (15000.0, 14000.0, 16000.0)
+    seed: int = 2026
+    sample_dt_s: float = 0.05
+    """Sample (and pilot control) period of a demonstration."""
+    min_samples: int = 100
+    pilot: Any = None
+    """The synthetic pilot's :class:`PilotConfig` (filled in by :func:`load_params`)."""
+
+    def validate(self, where: str) -> None:
+        from pilotcore import maneuvers
+
+        if len(self.vt_fps) != len(self.h_ft):
+            raise ConfigError(f"{where}.h_ft: {len(self.h_ft)} altitudes for {len(self.vt_fps)} airspeeds; "
+                              "demo trims are (vt_fps[i], h_ft[i]) pairs")
+        for i, m in enumerate(self.maneuvers):
+            if m not in maneuvers.MANEUVERS:
+                raise unknown_key_error(f"{where}.maneuvers[{i}]", m, list(maneuvers.MANEUVERS))
+        if not 0.005 <= self.sample_dt_s <= 0.2:
+            raise ConfigError(f"{where}.sample_dt_s: must be in [0.005, 0.2] s, got {self.sample_dt_s!r}")
+        if self.min_samples < 2:
+            raise ConfigError(f"{where}.min_samples: must be >= 2, got {self.min_samples}")
+
+    def trims(self) -> tuple[tuple[float, float], ...]:
+        return tuple(zip(self.vt_fps, self.h_ft, strict=True))
+
+
+SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references")
 
 
 @dataclass(frozen=True)
@@ -152,6 +186,9 @@ class ProjectParams:
     sim: SimConfig
     sweep: SweepConfig
     bench: BenchConfig
+    demos: DemosConfig
+    references: Any
+    """:class:`pilotcore.maneuvers.reference.ReferenceConfig`."""
     path: str
 
 
@@ -178,17 +215,49 @@ def load_params(path: Path | str = "params.yaml") -> ProjectParams:
         if name not in AIRCRAFT_SECTIONS:
             raise unknown_key_error("aircraft", name, list(AIRCRAFT_SECTIONS))
     AircraftParams.from_mapping(aircraft.get("source") or {}, where="aircraft.source")
+    for name in ("target", "updated_target"):
+        target_params(aircraft, name)
     return ProjectParams(
         aircraft=aircraft,
         sim=from_mapping(SimConfig, raw.get("sim"), "sim"),
         sweep=from_mapping(SweepConfig, raw.get("sweep"), "sweep"),
         bench=from_mapping(BenchConfig, raw.get("bench"), "bench"),
+        demos=_demos(raw.get("demos")),
+        references=_references(raw.get("references")),
         path=str(path),
     )
 
 
-AIRCRAFT_SECTIONS = ("source",)
-"""Aircraft sections known so far; the target backends add theirs."""
+def _demos(raw: Any) -> DemosConfig:
+    from pilotcore.control.pilot import PilotConfig
+
+    if raw is not None and not isinstance(raw, Mapping):
+        raise ConfigError(f"demos: expected a mapping, got {raw!r}")
+    raw = dict(raw or {})
+    pilot = from_mapping(PilotConfig, raw.pop("pilot", None), "demos.pilot")
+    demos = from_mapping(DemosConfig, raw, "demos")
+    return dataclasses.replace(demos, pilot=pilot)
+
+
+def _references(raw: Any) -> Any:
+    from pilotcore.maneuvers.reference import ReferenceConfig
+
+    config = from_mapping(ReferenceConfig, raw, "references")
+    if not 0.0 <= config.smoothing_s <= 2.0:
+        raise ConfigError(f"references.smoothing_s: must be in [0, 2] s, got {config.smoothing_s!r}")
+    if not 0.001 <= config.dt_s <= 0.1:
+        raise ConfigError(f"references.dt_s: must be in [0.001, 0.1] s, got {config.dt_s!r}")
+    return config
+
+
+def target_params(aircraft: Mapping[str, Any], name: str) -> Any:
+    """The validated :class:`TargetParams` of ``aircraft.<name>`` (target or updated_target)."""
+    from pilotcore.aircraft.jsbsim_backend import TargetParams
+
+    return TargetParams.from_mapping(aircraft.get(name) or {}, f"aircraft.{name}")
+
+
+AIRCRAFT_SECTIONS = ("source", "target", "updated_target")
 
 
 def source_params(project: ProjectParams) -> Any:

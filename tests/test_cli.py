@@ -121,3 +121,5 @@ def test_bench_sim_json_shape(repo_root: Path) -> None:
     best = max(row["aircraft_steps_per_s"] for row in out["source"])
     assert out["best_ratio_vs_jsbsim"] == pytest.approx(best / out["jsbsim"][0]["aircraft_steps_per_s"])
     assert out["process_start"]["second_process_s"] > 0
+    assert [row["n"] for row in out["jsbsim_interface"]] == [1, 16]
+    assert all(row["aircraft_steps_per_s"] > 0 for row in out["jsbsim_interface"])

@@ -39,6 +39,18 @@ def _project_copy(repo_root: Path, tmp_path: Path) -> Path:
     return work
 
 
+def test_fresh_clone_pulls_the_demonstrations_offline(repo_root: Path, tmp_path: Path) -> None:
+    """The folder remote shipped in infra/ gives a clone exactly the demos datasets.dvc names."""
+    dvc = str(BIN / "dvc")
+    work = _project_copy(repo_root, tmp_path)
+    assert not (work / "datasets" / "demos").exists()
+    _run([dvc, "pull", "-q", "datasets.dvc"], work)
+    assert len(list((work / "datasets" / "demos").glob("*.parquet"))) == 6
+    assert "up to date" in _run([dvc, "status", "datasets.dvc"], work).lower()
+    _run([dvc, "repro", "references"], work)
+    assert len(list((work / "data" / "references").glob("*.parquet"))) == 6
+
+
 def test_dvc_repro_trim_stage(repo_root: Path, tmp_path: Path) -> None:
     dvc = str(BIN / "dvc")
     work = _project_copy(repo_root, tmp_path)

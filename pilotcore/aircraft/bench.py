@@ -127,6 +127,26 @@ def bench_jsbsim(model: str, min_seconds: float) -> dict[str, Any]:
     return {"model": model, "n": 1, "aircraft_steps_per_s": rate, "dt_s": fdm.get_delta_t()}
 
 
+def bench_jsbsim_interface(model: str, batch_sizes: Sequence[int], min_seconds: float) -> list[dict[str, Any]]:
+    """JSBSim through pilotcore's target interface (JSBSimAircraft.step, one call per step), per batch size."""
+    from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
+
+    rows = []
+    for n in batch_sizes:
+        aircraft = JSBSimAircraft(TargetParams(model=model))
+        aircraft.reset_to(np.full(n, 750.0), np.full(n, 15000.0))
+        commands = aircraft.trim_commands
+
+        def run_steps(k: int, aircraft: Any = aircraft, commands: np.ndarray = commands) -> None:
+            for _ in range(k):
+                aircraft.step(commands)
+                aircraft.observation()
+
+        rows.append({"model": model, "n": n,
+                     "aircraft_steps_per_s": _best_rate(run_steps, max(1, 500 // n), min_seconds) * n})
+    return rows
+
+
 _COLD_START = (
     "import time; t0 = time.perf_counter(); import numpy as np; "
     "from pilotcore.aircraft import f16; from pilotcore.aircraft.params import AircraftParams; "
@@ -155,11 +175,13 @@ def bench_sim(
     start = process_start_seconds()
     source = bench_source(params, batch_sizes, min_seconds)
     jsb = [bench_jsbsim(model, min_seconds) for model in models]
+    interface = bench_jsbsim_interface(models[0], (1, 16), min_seconds)
     reference = jsb[0]["aircraft_steps_per_s"]
     single = next((r for r in source if r["n"] == 1), None)
     return {
         "source": source,
         "jsbsim": jsb,
+        "jsbsim_interface": interface,
         "best_ratio_vs_jsbsim": max(r["aircraft_steps_per_s"] for r in source) / reference,
         "n1_ratio_vs_jsbsim": None if single is None else single["aircraft_steps_per_s"] / reference,
         "process_start": start,

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Assessment, Maneuver, Phase, assess, wrap_deg
 from pilotcore.units import DEG_PER_RAD, G0_FPS2, RAD_PER_DEG
@@ -63,7 +64,7 @@ class _Memory:
 
 def _qbar_psf(vt_fps: float, h_ft: float) -> float:
     tfac = max(1.0 - 0.703e-5 * h_ft, 0.2)
-    return 0.5 * 2.377e-3 * tfac**4.14 * vt_fps * vt_fps
+    return float(0.5 * 2.377e-3 * tfac**4.14 * vt_fps * vt_fps)
 
 
 class SyntheticPilot:
@@ -75,7 +76,7 @@ class SyntheticPilot:
         self.trim = np.asarray(trim_commands, dtype=np.float64).copy()
         self.rng = np.random.default_rng(seed)
         self.memory = _Memory(stick=self.trim.copy())
-        self.delay = deque(maxlen=max(1, round(config.reaction_delay_s / dt_s) + 1))
+        self.delay: deque[FloatArray] = deque(maxlen=max(1, round(config.reaction_delay_s / dt_s) + 1))
         self.done = False
 
     @property
@@ -159,12 +160,14 @@ class SyntheticPilot:
         wanted[0] = throttle + np.clip(self.phase.throttle - throttle, -step, step)
         # Positive elevator is nose down and positive aileron rolls left (the book's signs); positive rudder
         # yaws left, and sideslip is flown out with the rudder.
-        wanted[1] = self.trim[1] - scale * (cfg.stick_pitch * q_error + cfg.stick_pitch_integral * self.memory.integral_q)
+        pitch_stick = cfg.stick_pitch * q_error + cfg.stick_pitch_integral * self.memory.integral_q
+        wanted[1] = self.trim[1] - scale * pitch_stick
         wanted[2] = self.trim[2] - scale * cfg.stick_roll * (p_cmd - seen[ObsIndex.P_RPS])
         wanted[3] = self.trim[3] - scale * (cfg.stick_yaw * (r_cmd - seen[ObsIndex.R_RPS])
                                             + cfg.stick_sideslip * seen[ObsIndex.BETA_RAD])
         a = math.exp(-self.dt_s / cfg.tremor_correlation_s)
-        self.memory.tremor = a * self.memory.tremor + math.sqrt(1 - a * a) * cfg.tremor_std * self.rng.standard_normal(3)
+        shock = math.sqrt(1 - a * a) * cfg.tremor_std * self.rng.standard_normal(3)
+        self.memory.tremor = a * self.memory.tremor + shock
         wanted[1:] += self.memory.tremor
         lag = 1.0 - math.exp(-self.dt_s / cfg.neuromuscular_lag_s)
         stick = self.memory.stick
@@ -182,21 +185,21 @@ class Flight:
     departed: str
 
 
-def fly(aircraft: object, maneuver: Maneuver, vt_fps: float, h_ft: float, config: PilotConfig, seed: int,
+def fly(aircraft: Aircraft, maneuver: Maneuver, vt_fps: float, h_ft: float, config: PilotConfig, seed: int,
         control_dt_s: float = 0.05, max_duration_s: float = 90.0) -> Flight:
     """Trim ``aircraft`` at (vt, h) and let the synthetic pilot fly ``maneuver``; one aircraft."""
-    obs = aircraft.reset_to(vt_fps, h_ft)[0]  # type: ignore[attr-defined]
-    sub = max(1, round(control_dt_s / aircraft.dt_s))  # type: ignore[attr-defined]
-    pilot = SyntheticPilot(maneuver, config, aircraft.trim_commands[0], sub * aircraft.dt_s, seed)  # type: ignore[attr-defined]
+    obs = aircraft.reset_to(vt_fps, h_ft)[0]
+    sub = max(1, round(control_dt_s / aircraft.dt_s))
+    pilot = SyntheticPilot(maneuver, config, aircraft.trim_commands[0], sub * aircraft.dt_s, seed)
     rows, departed = [], ""
-    for _ in range(round(max_duration_s / (sub * aircraft.dt_s))):  # type: ignore[attr-defined]
+    for _ in range(round(max_duration_s / (sub * aircraft.dt_s))):
         command = pilot.act(obs)
-        aircraft.hold(command[None, :])  # type: ignore[attr-defined]
-        rows.append(aircraft.observation()[0])  # the state now and the command applied from now on  # type: ignore[attr-defined]
+        aircraft.hold(command[None, :])
+        rows.append(aircraft.observation()[0])  # the state now, and the command applied from now on
         if pilot.done:
             break
-        aircraft.step(command[None, :], n_steps=sub)  # type: ignore[attr-defined]
-        obs = aircraft.observation()[0]  # type: ignore[attr-defined]
+        aircraft.step(command[None, :], n_steps=sub)
+        obs = aircraft.observation()[0]
         departed = _departure(obs)
         if departed:
             break

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation, metrics, reports and figures."""

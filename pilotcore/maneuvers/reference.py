@@ -1,0 +1,81 @@
+"""Reference extraction: the P, Q, R (and throttle) a demonstration asks the NDI expert to track.
+
+The demo's body rates are smoothed with a zero-phase Gaussian kernel (standard deviation ``smoothing_s``,
+edges reflected, so no lag is added and the pilot's tremor is removed), then resampled by linear
+interpolation to the control period of the source simulation; the rate derivatives (the NDI's feed-forward)
+are central differences of the smoothed, resampled rates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from pilotcore.data.schema import ObsIndex
+
+FloatArray = npt.NDArray[np.float64]
+REFERENCE_TABLE_COLUMNS = ("t_s", "p_ref_rps", "q_ref_rps", "r_ref_rps", "throttle_ref",
+                           "p_dot_ref_rps2", "q_dot_ref_rps2", "r_dot_ref_rps2")
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """``params.yaml: references``."""
+
+    smoothing_s: float = 0.1
+    dt_s: float = 0.01
+    """Resampling period: the control period of the source simulation."""
+
+
+def gaussian_smooth(signal: FloatArray, sample_dt_s: float, sigma_s: float) -> FloatArray:
+    """Zero-phase Gaussian smoothing with reflected edges (sigma 0 returns the signal)."""
+    if sigma_s <= 0.0:
+        return signal.copy()
+    half = max(1, int(np.ceil(4.0 * sigma_s / sample_dt_s)))
+    offsets = np.arange(-half, half + 1) * sample_dt_s
+    kernel = np.exp(-0.5 * (offsets / sigma_s) ** 2)
+    kernel /= kernel.sum()
+    padded = np.pad(signal, half, mode="reflect")
+    return np.convolve(padded, kernel, mode="valid")
+
+
+def extract(observations: FloatArray, config: ReferenceConfig) -> FloatArray:
+    """(M, 8) reference rows in :data:`REFERENCE_TABLE_COLUMNS` order on a grid of ``config.dt_s``."""
+    t = observations[:, ObsIndex.T_S]
+    sample_dt = float(np.median(np.diff(t)))
+    grid = np.arange(t[0], t[-1] + 1e-9, config.dt_s)
+    out = np.empty((grid.size, len(REFERENCE_TABLE_COLUMNS)))
+    out[:, 0] = grid
+    for k, column in enumerate((ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS, ObsIndex.THROTTLE), start=1):
+        out[:, k] = np.interp(grid, t, gaussian_smooth(observations[:, column], sample_dt, config.smoothing_s))
+    for k in range(3):
+        out[:, 5 + k] = np.gradient(out[:, 1 + k], grid)
+    return out
+
+
+def to_table(reference: FloatArray) -> pa.Table:
+    return pa.table({name: reference[:, i] for i, name in enumerate(REFERENCE_TABLE_COLUMNS)})
+
+
+def write_references(demo_paths: list[Path], out_dir: Path, config: ReferenceConfig, limits: Any) -> list[Path]:
+    """Extract and write the references of every demo (``<out_dir>/<demo stem>.parquet``), with metadata."""
+    from pilotcore.data.demos import read_demo
+    from pilotcore.data.io import write_parquet
+
+    written = []
+    for path in sorted(demo_paths):
+        observations, meta = read_demo(path, limits)
+        reference = extract(observations, config)
+        out = out_dir / f"{path.stem}.parquet"
+        write_parquet(to_table(reference), out, {
+            "demo": path.name, "maneuver": meta.get("maneuver"), "trim": meta.get("trim"),
+            "aircraft": meta.get("aircraft"), "producer": "pilot references",
+            "smoothing_s": config.smoothing_s, "dt_s": config.dt_s,
+        })
+        written.append(out)
+    return written

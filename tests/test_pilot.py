@@ -1,0 +1,76 @@
+"""The synthetic pilot: flies every demo maneuver on the target and on the source, reproducibly."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pilotcore import maneuvers
+from pilotcore.aircraft.factory import make_aircraft
+from pilotcore.config import load_params
+from pilotcore.control.pilot import SyntheticPilot, fly
+from pilotcore.data.schema import ObsIndex
+
+
+@pytest.fixture(scope="module")
+def project(repo_root: Path):  # type: ignore[no-untyped-def]
+    return load_params(repo_root / "params.yaml")
+
+
+@pytest.mark.parametrize("aircraft", ["target", "source"])
+@pytest.mark.parametrize("maneuver", ["split_s", "chandelle"])
+def test_pilot_completes_every_demo_maneuver(project, aircraft: str, maneuver: str) -> None:  # type: ignore[no-untyped-def]
+    for vt, h in project.demos.trims():
+        flight = fly(make_aircraft(aircraft, project), maneuvers.get(maneuver), vt, h, project.demos.pilot, seed=5,
+                     control_dt_s=project.demos.sample_dt_s)
+        assert flight.assessment.completed, (aircraft, maneuver, vt, h, flight.assessment.reasons, flight.departed)
+        assert not flight.departed
+        assert [name for _, name in flight.phases] == [p.name for p in maneuvers.get(maneuver).phases]
+
+
+def test_same_seed_same_flight_other_seed_other_tremor(project) -> None:  # type: ignore[no-untyped-def]
+    def run(seed: int) -> np.ndarray:
+        return fly(make_aircraft("target", project), maneuvers.SPLIT_S, 750.0, 15_000.0, project.demos.pilot,
+                   seed=seed).table
+
+    a, b, c = run(1), run(1), run(2)
+    assert a.tobytes() == b.tobytes()
+    n = min(len(a), len(c))
+    assert not np.array_equal(a[:n, ObsIndex.AILERON_DEG], c[:n, ObsIndex.AILERON_DEG])
+
+
+def test_pilot_reacts_after_its_reaction_delay_through_a_lag(project) -> None:  # type: ignore[no-untyped-def]
+    """A sudden 20 deg bank disturbance: the stick does not move before the reaction delay, then moves
+    gradually (neuromuscular lag), never in one jump."""
+    config = dataclasses.replace(project.demos.pilot, tremor_std=0.0)
+    hold = maneuvers.Maneuver("hold", "wings level", (maneuvers.Phase(
+        "hold", roll="bank", pitch="hold_pitch", throttle=0.5, bank_deg=0.0, max_duration_s=99.0),))
+    pilot = SyntheticPilot(hold, config, np.array([0.5, -0.03, 0.0, 0.0]), dt_s=0.05, seed=0)
+    level = np.zeros(18)
+    level[[ObsIndex.VT_FPS, ObsIndex.H_FT, ObsIndex.NZ_G]] = 750.0, 15_000.0, 1.0
+    ailerons = []
+    for k in range(30):
+        obs = level.copy()
+        obs[ObsIndex.T_S] = 0.05 * k
+        obs[ObsIndex.PHI_RAD] = np.radians(20.0) if k >= 10 else 0.0
+        ailerons.append(pilot.act(obs)[2])
+    delay = round(config.reaction_delay_s / 0.05)
+    assert np.allclose(ailerons[: 10 + delay], ailerons[0])
+    assert ailerons[10 + delay] > ailerons[0]  # bank right seen: positive aileron rolls back left
+    steps = np.diff(ailerons[10 + delay :])
+    assert steps[0] < ailerons[-1] - ailerons[0]  # the first move is only part of the way (lag)
+
+
+def test_assessment_rejects_a_maneuver_not_flown(project) -> None:  # type: ignore[no-untyped-def]
+    aircraft = make_aircraft("source", project)
+    aircraft.reset_to(750.0, 15_000.0)
+    rows = []
+    for _ in range(200):
+        aircraft.step(aircraft.trim_commands, n_steps=5)
+        rows.append(aircraft.observation()[0])
+    verdict = maneuvers.assess(maneuvers.SPLIT_S, np.array(rows))
+    assert not verdict.completed
+    assert any("heading change" in r for r in verdict.reasons)
