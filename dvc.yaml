@@ -38,3 +38,29 @@ stages:
     outs:
       - reports/demos:
           cache: false
+
+  sweep:
+    cmd: pilot sweep --params params.yaml --references data/references --out data/sweep --metrics metrics/sweep.json
+      --report reports/sweep.md --recording recordings/sweep.rrd
+    deps:
+      - data/references
+      - pilotcore/aircraft
+      - pilotcore/control/ndi.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/learn/sweep.py
+      - pilotcore/record
+      - flows/sweep.py
+    params:
+      - aircraft.source
+      - sim.dt_s
+      - sweep
+      - ndi
+      - evaluate
+    outs:
+      - data/sweep
+      - recordings/sweep.rrd
+      - reports/sweep.md:
+          cache: false
+    metrics:
+      - metrics/sweep.json:
+          cache: false

@@ -45,10 +45,31 @@ sim:
   dt_s: 0.01
 
 sweep:
-  # Quick profile: 3 x 2 trims. The paper's grid is vt 600..900 step 50 by 8 altitudes 10,000..20,000 ft.
+  # Quick profile: 3 x 2 trims. The paper's grid is vt 600..900 step 50 by 8 altitudes 10,000..20,000 ft
+  # (params-paper.yaml).
   grid:
     vt_fps: [700.0, 750.0, 800.0]
     h_ft: [12500.0, 15000.0]
+  maneuvers: [split_s, chandelle]
+  demo_vt_fps: 750.0
+  demo_h_ft: 15000.0
+  chunks: 2
+  task_runner: threads
+  dask_address: local
+
+ndi:
+  # Body-rate NDI on the source: nu = omega_dot_ref + kp (omega_ref - omega) + ki * integral.
+  kp_p_rps: 8.0
+  kp_q_rps: 8.0
+  kp_r_rps: 6.0
+  ki_p: 10.0
+  ki_q: 10.0
+  ki_r: 6.0
+  fd_step_deg: 0.25
+
+evaluate:
+  sample_dt_s: 0.05
+  pqr_deviation_limit_rps: 1.0
 
 bench:
   batch_sizes: [1, 64, 1024, 4096, 16384]

@@ -359,5 +359,28 @@ def demos_plot_command(
         typer.echo(str(plot_flight(observations, title, out_dir / f"{path.stem}.png")))
 
 
+@app.command("sweep")
+@_friendly_errors
+def sweep_command(
+    params: ParamsOption = Path("params.yaml"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Parquet lake.")] = Path("data/sweep"),
+    metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/sweep.json"),
+    report: Annotated[Path, typer.Option("--report", help="Markdown table.")] = Path("reports/sweep.md"),
+    recording: Annotated[Path, typer.Option("--recording", help="Rerun recording.")] = Path("recordings/sweep.rrd"),
+    as_json: JsonOption = False,
+) -> None:
+    """Stage ``sweep``: the NDI expert replicates every demo over the trim grid (a Prefect flow)."""
+    from flows.sweep import run
+
+    metrics = run(params, references, out_dir, metrics_out, report, recording)
+    if as_json:
+        _print_json(metrics)
+        return
+    for maneuver, m in metrics.items():
+        typer.echo(f"{maneuver}: {m['completed']}/{m['trims']} trims completed, {m['samples']} samples, "
+                   f"PQR-MSE median {m['pqr_mse_median']:.2e} max {m['pqr_mse_max']:.2e} rad^2/s^2")
+
+
 if __name__ == "__main__":
     main()

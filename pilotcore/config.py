@@ -121,7 +121,30 @@ class GridConfig:
 
 @dataclass(frozen=True)
 class SweepConfig:
+    """The NDI sweep: every demo maneuver replicated on the source at every grid trim."""
+
     grid: GridConfig = field(default_factory=GridConfig)
+    maneuvers: tuple[str, ...] = ("split_s", "chandelle")
+    demo_vt_fps: float = 750.0
+    """The demonstration whose references are replicated (by trim): the transfer demo."""
+    demo_h_ft: float = 15000.0
+    chunks: int = 2
+    """Rollout tasks per maneuver (grid points split evenly), fanned out by the task runner."""
+    task_runner: str = "threads"
+    """``threads`` or ``dask``; the environment variable PILOTCORE_DASK_ADDRESS selects dask too."""
+    dask_address: str = "local"
+    """``local`` starts a LocalCluster; otherwise a scheduler address such as tcp://host:8786."""
+
+    def validate(self, where: str) -> None:
+        from pilotcore import maneuvers
+
+        for i, m in enumerate(self.maneuvers):
+            if m not in maneuvers.MANEUVERS:
+                raise unknown_key_error(f"{where}.maneuvers[{i}]", m, list(maneuvers.MANEUVERS))
+        if self.chunks < 1:
+            raise ConfigError(f"{where}.chunks: must be >= 1, got {self.chunks}")
+        if self.task_runner not in ("threads", "dask"):
+            raise ConfigError(f"{where}.task_runner: must be 'threads' or 'dask', got {self.task_runner!r}")
 
 
 @dataclass(frozen=True)
@@ -174,7 +197,7 @@ class DemosConfig:
         return tuple(zip(self.vt_fps, self.h_ft, strict=True))
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references")
+SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate")
 
 
 @dataclass(frozen=True)
@@ -189,6 +212,10 @@ class ProjectParams:
     demos: DemosConfig
     references: Any
     """:class:`pilotcore.maneuvers.reference.ReferenceConfig`."""
+    ndi: Any
+    """:class:`pilotcore.control.ndi.NDIConfig`."""
+    evaluate: Any
+    """:class:`pilotcore.evaluate.rollout.RolloutConfig`."""
     path: str
 
 
@@ -224,6 +251,8 @@ def load_params(path: Path | str = "params.yaml") -> ProjectParams:
         bench=from_mapping(BenchConfig, raw.get("bench"), "bench"),
         demos=_demos(raw.get("demos")),
         references=_references(raw.get("references")),
+        ndi=_ndi(raw.get("ndi")),
+        evaluate=_evaluate(raw.get("evaluate")),
         path=str(path),
     )
 
@@ -247,6 +276,30 @@ def _references(raw: Any) -> Any:
         raise ConfigError(f"references.smoothing_s: must be in [0, 2] s, got {config.smoothing_s!r}")
     if not 0.001 <= config.dt_s <= 0.1:
         raise ConfigError(f"references.dt_s: must be in [0.001, 0.1] s, got {config.dt_s!r}")
+    return config
+
+
+def _ndi(raw: Any) -> Any:
+    from pilotcore.control.ndi import NDIConfig
+
+    config = from_mapping(NDIConfig, raw, "ndi")
+    for name in ("kp_p_rps", "kp_q_rps", "kp_r_rps", "fd_step_deg"):
+        if getattr(config, name) <= 0.0:
+            raise ConfigError(f"ndi.{name}: must be > 0, got {getattr(config, name)!r}")
+    for name in ("ki_p", "ki_q", "ki_r"):
+        if getattr(config, name) < 0.0:
+            raise ConfigError(f"ndi.{name}: must be >= 0, got {getattr(config, name)!r}")
+    return config
+
+
+def _evaluate(raw: Any) -> Any:
+    from pilotcore.evaluate.rollout import RolloutConfig
+
+    config = from_mapping(RolloutConfig, raw, "evaluate")
+    if config.pqr_deviation_limit_rps <= 0.0:
+        raise ConfigError(f"evaluate.pqr_deviation_limit_rps: must be > 0, got {config.pqr_deviation_limit_rps!r}")
+    if not 0.005 <= config.sample_dt_s <= 0.2:
+        raise ConfigError(f"evaluate.sample_dt_s: must be in [0.005, 0.2] s, got {config.sample_dt_s!r}")
     return config
 
 

@@ -1,0 +1,147 @@
+"""Closed-loop rollouts against a P, Q, R reference, batched, and the paper's tracking metrics.
+
+A controller flies N aircraft from their trims along one reference (a demonstration's P, Q, R and throttle on
+the control grid). Each aircraft is terminated, with its reason, when any P/Q/R deviation exceeds the limit
+or it departs; its samples up to then are kept. Metrics are the paper's: P-, Q-, R-MSE in rad^2/s^2 over the
+flown samples and PQR-MSE, their mean (the paper's table: Split-S BC 0.2402, 0.1555, 0.0663 -> 0.1540).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from pilotcore.aircraft.interface import Aircraft
+from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.maneuvers import Maneuver, assess
+from pilotcore.units import DEG_PER_RAD
+
+FloatArray = npt.NDArray[np.float64]
+ROLLOUT_EXTRA_COLUMNS = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda")
+_RATE_COLUMNS = [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """``params.yaml: evaluate``: sampling of recorded rollouts and the termination threshold."""
+
+    sample_dt_s: float = 0.05
+    pqr_deviation_limit_rps: float = 1.0
+    """A rollout is terminated when |P - P_ref|, |Q - Q_ref| or |R - R_ref| exceeds this."""
+
+
+class Controller(Protocol):
+    def reset(self, aircraft: Aircraft) -> None: ...
+
+    def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
+                 throttle_ref: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """Normalised commands (N, 4) and lambda (N,): 1 where the learner flew, 0 where the expert did."""
+        ...
+
+
+@dataclass(frozen=True)
+class Rollout:
+    rollout_id: str
+    vt_fps: float
+    h_ft: float
+    table: FloatArray
+    """(K, 22): the 18 observation columns, then p_ref, q_ref, r_ref, lambda."""
+    terminated_reason: str
+    completed: bool
+    completion_reasons: tuple[str, ...]
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.table[-1, ObsIndex.T_S] - self.table[0, ObsIndex.T_S]) if len(self.table) else 0.0
+
+
+def tracking_metrics(table: FloatArray) -> dict[str, float]:
+    """P-, Q-, R- and PQR-MSE (rad^2/s^2) of a rollout table."""
+    if not len(table):
+        return {"p_mse": float("nan"), "q_mse": float("nan"), "r_mse": float("nan"), "pqr_mse": float("nan")}
+    error = table[:, _RATE_COLUMNS] - table[:, N_OBSERVATION_COLUMNS : N_OBSERVATION_COLUMNS + 3]
+    mse = np.mean(error**2, axis=0)
+    return {"p_mse": float(mse[0]), "q_mse": float(mse[1]), "r_mse": float(mse[2]), "pqr_mse": float(mse.mean())}
+
+
+def _departure(obs: FloatArray) -> str:
+    if not np.all(np.isfinite(obs)):
+        return "departed: state is not finite"
+    if obs[ObsIndex.VT_FPS] < 150.0:
+        return f"departed: airspeed {obs[ObsIndex.VT_FPS]:.0f} ft/s"
+    if abs(obs[ObsIndex.ALPHA_RAD]) * DEG_PER_RAD > 45.0:
+        return f"departed: alpha {obs[ObsIndex.ALPHA_RAD] * DEG_PER_RAD:.0f} deg (beyond the tables)"
+    if obs[ObsIndex.H_FT] < 0.0:
+        return "departed: below sea level"
+    return ""
+
+
+def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
+                  config: RolloutConfig, rollout_ids: list[str]) -> list[Rollout]:
+    """Fly every (already reset) aircraft of the batch along ``reference`` (rows on ``aircraft.dt_s``)."""
+    n, dt = aircraft.n, aircraft.dt_s
+    every = max(1, round(config.sample_dt_s / dt))
+    controller.reset(aircraft)
+    rows: list[list[FloatArray]] = [[] for _ in range(n)]
+    reasons = [""] * n
+    alive = np.ones(n, dtype=bool)
+    held = aircraft.trim_commands
+    for k in range(reference.shape[0]):
+        omega_ref = np.repeat(reference[k : k + 1, 1:4], n, axis=0)
+        omega_dot_ref = np.repeat(reference[k : k + 1, 5:8], n, axis=0)
+        throttle_ref = np.full(n, reference[k, 4])
+        commands, lam = controller(aircraft, omega_ref, omega_dot_ref, throttle_ref, dt)
+        commands = np.where(alive[:, None], commands, held)
+        held = commands
+        aircraft.hold(commands)
+        obs = aircraft.observation()
+        deviation = np.abs(obs[:, _RATE_COLUMNS] - omega_ref).max(axis=1)
+        for i in np.flatnonzero(alive):
+            reason = _departure(obs[i])
+            if not reason and deviation[i] > config.pqr_deviation_limit_rps:
+                reason = f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}"
+            if reason:
+                reasons[i], alive[i] = f"{reason} at t={obs[i, ObsIndex.T_S]:.2f} s", False
+            elif k % every == 0:
+                rows[i].append(np.concatenate([obs[i], omega_ref[i], [lam[i]]]))
+        if not alive.any():
+            break
+        aircraft.step(commands)
+    trims = aircraft.observation()
+    out = []
+    for i in range(n):
+        table = np.array(rows[i]).reshape(-1, N_OBSERVATION_COLUMNS + len(ROLLOUT_EXTRA_COLUMNS))
+        verdict = assess(maneuver, table[:, :N_OBSERVATION_COLUMNS]) if len(table) > 1 else None
+        completed = bool(verdict and verdict.completed and not reasons[i])
+        why = tuple(verdict.reasons) if verdict else ("no samples",)
+        out.append(Rollout(rollout_ids[i], float(table[0, ObsIndex.VT_FPS]) if len(table) else float(trims[i, 1]),
+                           float(table[0, ObsIndex.H_FT]) if len(table) else float(trims[i, 12]),
+                           table, reasons[i], completed, why, tracking_metrics(table)))
+    return out
+
+
+class NDIPolicy:
+    """The NDI expert as a :class:`Controller` (source aircraft only: it reads the model's full state)."""
+
+    def __init__(self, config: Any) -> None:
+        from pilotcore.control.ndi import NDIController
+
+        self.config = config
+        self._factory = NDIController
+        self.controller: Any = None
+
+    def reset(self, aircraft: Aircraft) -> None:
+        if not hasattr(aircraft, "param_matrix"):
+            raise TypeError(f"the NDI expert needs the source model's state; {aircraft.name} is a black box")
+        self.controller = self._factory(self.config, aircraft.n)
+
+    def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
+                 throttle_ref: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        source: Any = aircraft
+        commands = self.controller.commands(source.state, source.param_matrix, omega_ref, omega_dot_ref,
+                                            throttle_ref, dt_s)
+        return commands, np.zeros(aircraft.n)

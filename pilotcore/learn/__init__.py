@@ -1,0 +1,1 @@
+"""Learning: the NDI sweep (step 0), then behaviour cloning, C-DAgger, transfer and residual TD3."""

@@ -1,0 +1,166 @@
+"""Step 0 of the paper: the NDI expert replicates each demonstration on the source over the trim grid.
+
+``run_chunk`` flies one batch of trims for one maneuver (pure computation; the Prefect flow fans chunks
+out); ``write_lake`` writes the completed rollouts as a partitioned Parquet lake
+(``maneuver=<m>/vt=<v>/h=<h>/part-0.parquet``), atomically as a whole, plus metrics, a report and the
+Rerun recording. Rollouts that terminate, depart or miss the maneuver's criterion never enter the lake; they
+are listed with their reason in ``metrics/sweep.json``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from pilotcore import __version__, maneuvers
+from pilotcore.aircraft.source import SourceAircraft
+from pilotcore.aircraft.trim import trim
+from pilotcore.config import ProjectParams, source_params
+from pilotcore.control.recording import demo_name
+from pilotcore.data.io import atomic_path, read_metadata, write_json, write_parquet
+from pilotcore.data.schema import OBSERVATION_COLUMNS, UNITS
+from pilotcore.evaluate.rollout import ROLLOUT_EXTRA_COLUMNS, NDIPolicy, Rollout, fly_reference
+from pilotcore.maneuvers.reference import REFERENCE_TABLE_COLUMNS
+from pilotcore.record import write_recording
+
+FloatArray = npt.NDArray[np.float64]
+ROLLOUT_COLUMNS: tuple[str, ...] = (*OBSERVATION_COLUMNS, *ROLLOUT_EXTRA_COLUMNS)
+PAPER_TRIM = (750.0, 15000.0)
+
+
+@dataclass(frozen=True)
+class Chunk:
+    maneuver: str
+    points: tuple[tuple[float, float], ...]
+
+
+def chunks(project: ProjectParams) -> list[Chunk]:
+    """The sweep's work split into ``sweep.chunks`` batches of grid points per maneuver."""
+    points = project.sweep.grid.points()
+    parts = np.array_split(np.arange(len(points)), min(project.sweep.chunks, len(points)))
+    return [Chunk(m, tuple(points[i] for i in part)) for m in project.sweep.maneuvers for part in parts]
+
+
+def reference_path(references_dir: Path, project: ProjectParams, maneuver: str) -> Path:
+    return references_dir / f"{demo_name(maneuver, project.sweep.demo_vt_fps, project.sweep.demo_h_ft)}.parquet"
+
+
+def load_reference(path: Path) -> FloatArray:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return np.column_stack([table.column(c).to_numpy() for c in REFERENCE_TABLE_COLUMNS])
+
+
+def rollout_id(maneuver: str, vt_fps: float, h_ft: float) -> str:
+    return f"{maneuver}-vt{vt_fps:g}-h{h_ft:g}"
+
+
+def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> list[Rollout]:
+    """Trim and fly one batch; points that cannot be trimmed come back as rollouts with no samples."""
+    params = source_params(project)
+    vt = np.array([p[0] for p in chunk.points])
+    h = np.array([p[1] for p in chunk.points])
+    trims = trim(params, vt, h)
+    ok = np.flatnonzero(trims.converged)
+    out: list[Rollout] = []
+    if ok.size:
+        sub = type(trims)(trims.states[ok], trims.controls[ok], trims.converged[ok], trims.residual[ok],
+                          tuple(trims.reasons[i] for i in ok), trims.params[ok])
+        aircraft = SourceAircraft(params, project.sim.dt_s)
+        aircraft.reset(sub)
+        out = fly_reference(aircraft, NDIPolicy(project.ndi), reference, maneuvers.get(chunk.maneuver),
+                            project.evaluate, [rollout_id(chunk.maneuver, vt[i], h[i]) for i in ok])
+    empty = np.zeros((0, len(ROLLOUT_COLUMNS)))
+    for i in np.flatnonzero(~trims.converged):
+        out.append(Rollout(rollout_id(chunk.maneuver, vt[i], h[i]), float(vt[i]), float(h[i]), empty,
+                           f"cannot trim: {trims.reasons[i]}", False, ()))
+    return sorted(out, key=lambda r: (r.vt_fps, r.h_ft))
+
+
+def _partition(out_dir: Path, maneuver: str, vt: float, h: float) -> Path:
+    return out_dir / f"maneuver={maneuver}" / f"vt={vt:g}" / f"h={h:g}" / "part-0.parquet"
+
+
+def _table(rollout: Rollout) -> pa.Table:
+    columns: dict[str, Any] = {name: rollout.table[:, i] for i, name in enumerate(ROLLOUT_COLUMNS)}
+    columns["rollout_id"] = [rollout.rollout_id] * len(rollout.table)
+    return pa.table(columns)
+
+
+def _summary(maneuver: str, rollouts: list[Rollout]) -> dict[str, Any]:
+    done = [r for r in rollouts if r.completed]
+    pqr = np.array([r.metrics["pqr_mse"] for r in done]) if done else np.array([np.nan])
+    at_paper = next((r for r in rollouts if (r.vt_fps, r.h_ft) == PAPER_TRIM), None)
+    return {
+        "policy": "ndi",
+        "trims": len(rollouts),
+        "completed": len(done),
+        "completion_rate": len(done) / len(rollouts) if rollouts else 0.0,
+        "pqr_mse_median": float(np.median(pqr)),
+        "pqr_mse_max": float(np.max(pqr)),
+        "samples": int(sum(len(r.table) for r in done)),
+        "at_750_15000": None if at_paper is None else {**at_paper.metrics, "completed": at_paper.completed},
+        "excluded": [{"rollout_id": r.rollout_id, "reason": r.terminated_reason or "; ".join(r.completion_reasons)}
+                     for r in rollouts if not r.completed],
+    }
+
+
+def report_markdown(results: dict[str, list[Rollout]]) -> str:
+    """A PQR-MSE table over the grid per maneuver (rows: altitude, columns: airspeed)."""
+    lines = ["# NDI sweep: PQR-MSE (rad^2/s^2) over the trim grid", ""]
+    for maneuver, rollouts in results.items():
+        vts = sorted({r.vt_fps for r in rollouts})
+        hs = sorted({r.h_ft for r in rollouts})
+        cell = {(r.vt_fps, r.h_ft): r for r in rollouts}
+        lines += [f"## {maneuver}", "", "| h (ft) \\ vt (ft/s) | " + " | ".join(f"{v:g}" for v in vts) + " |",
+                  "|---|" + "---|" * len(vts)]
+        for h in hs:
+            row = [f"{cell[(v, h)].metrics['pqr_mse']:.2e}" if cell[(v, h)].completed else "failed" for v in vts]
+            lines.append(f"| {h:g} | " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_dir: Path, metrics_path: Path,
+               report_path: Path, recording_path: Path, references_dir: Path) -> dict[str, Any]:
+    """Write the lake (atomically, as a whole directory), metrics, report and recording; returns metrics."""
+    params = source_params(project)
+    staging = out_dir.with_name(f".tmp-{out_dir.name}-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    for maneuver, rollouts in results.items():
+        reference_meta = read_metadata(reference_path(references_dir, project, maneuver))
+        for r in rollouts:
+            if not r.completed:
+                continue
+            write_parquet(_table(r), _partition(staging, maneuver, r.vt_fps, r.h_ft), {
+                "maneuver": maneuver, "aircraft": params.name, "aircraft_params_hash": params.content_hash(),
+                "trim": {"vt_fps": r.vt_fps, "h_ft": r.h_ft}, "producer": "ndi",
+                "producer_version": __version__, "reference": reference_meta.get("demo"),
+                "params": {"ndi": project.ndi.__dict__, "evaluate": project.evaluate.__dict__,
+                           "dt_s": project.sim.dt_s},
+                "metrics": r.metrics, "units": UNITS,
+            })
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    staging.mkdir(parents=True, exist_ok=True)
+    os.replace(staging, out_dir)
+    metrics = {m: _summary(m, rs) for m, rs in results.items()}
+    write_json(metrics, metrics_path)
+    with atomic_path(report_path) as tmp:
+        tmp.write_text(report_markdown(results))
+    write_recording(recording_path, "sweep", (
+        (r.rollout_id, r.table, _info(m, r)) for m, rs in results.items() for r in rs))
+    return metrics
+
+
+def _info(maneuver: str, r: Rollout) -> str:
+    outcome = "completed" if r.completed else "not completed: " + (r.terminated_reason or "; ".join(r.completion_reasons))
+    return f"maneuver {maneuver}, trim {r.vt_fps:g} ft/s {r.h_ft:g} ft, policy ndi, {outcome}"
