@@ -382,5 +382,93 @@ def sweep_command(
                    f"PQR-MSE median {m['pqr_mse_median']:.2e} max {m['pqr_mse_max']:.2e} rad^2/s^2")
 
 
+@app.command("eval")
+@_friendly_errors
+def eval_command(
+    maneuver: Annotated[str, typer.Option("--maneuver", help="split_s or chandelle.")],
+    vt_fps: VtOption,
+    h_ft: HOption,
+    policy: Annotated[str, typer.Option("--policy", help="ndi (the expert, source only) or a model directory.")]
+    = "ndi",
+    aircraft: Annotated[str, typer.Option("--aircraft", help="source (the expert flies the source model).")]
+    = "source",
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    recordings: Annotated[Path, typer.Option("--recordings", help="Folder of recordings.")] = Path("recordings/eval"),
+    params: ParamsOption = Path("params.yaml"),
+    as_json: JsonOption = False,
+) -> None:
+    """Fly a policy along a maneuver's reference from one trim; the paper's P/Q/R MSE and completion."""
+    from pilotcore import maneuvers
+    from pilotcore.aircraft.factory import make_aircraft
+    from pilotcore.config import load_params
+    from pilotcore.evaluate.rollout import NDIPolicy, fly_reference
+    from pilotcore.learn.sweep import load_reference, reference_path, rollout_id
+    from pilotcore.record import write_recording
+
+    project = load_params(params)
+    if policy != "ndi":
+        raise PilotcoreError(f"--policy: '{policy}' is not available yet (learned policies arrive with the bc stage)")
+    if aircraft not in _SOURCE_NAMES:
+        raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; '{aircraft}' is a black box")
+    maneuver_def = maneuvers.get(maneuver)
+    reference = load_reference(reference_path(references, project, maneuver))
+    plane = make_aircraft(aircraft, project)
+    plane.reset_to(vt_fps, h_ft)
+    rollout = fly_reference(plane, NDIPolicy(project.ndi), reference, maneuver_def, project.evaluate,
+                            [rollout_id(maneuver, vt_fps, h_ft)])[0]
+    path = recordings / f"{policy}-{aircraft}-{rollout.rollout_id}.rrd"
+    write_recording(path, "eval", [(rollout.rollout_id, rollout.table, f"policy {policy} on {aircraft}")])
+    result = {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": vt_fps, "h_ft": h_ft,
+              **rollout.metrics, "completed": rollout.completed,
+              "terminated_reason": rollout.terminated_reason or None,
+              "completion_reasons": list(rollout.completion_reasons),
+              "duration_s": rollout.duration_s, "recording": str(path)}
+    if as_json:
+        _print_json(result)
+    else:
+        typer.echo(f"{maneuver} by {policy} on {aircraft} at {vt_fps:g}/{h_ft:g}: PQR-MSE {result['pqr_mse']:.2e} "
+                   f"rad^2/s^2, {'completed' if rollout.completed else 'not completed'} -> {path}")
+
+
+@bench_app.command("sweep")
+@_friendly_errors
+def bench_sweep_command(
+    params: ParamsOption = Path("params.yaml"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    as_json: JsonOption = False,
+) -> None:
+    """The paper-grid NDI sweep (vt 600..900 step 50 x 8 altitudes 10,000..20,000 ft, both maneuvers), timed."""
+    import dataclasses
+    import time
+
+    import numpy as np
+
+    from pilotcore.config import GridConfig, load_params
+    from pilotcore.learn import sweep
+
+    project = load_params(params)
+    grid = GridConfig(vt_fps=tuple(np.arange(600.0, 901.0, 50.0)), h_ft=tuple(np.linspace(10000.0, 20000.0, 8)))
+    project = dataclasses.replace(project, sweep=dataclasses.replace(project.sweep, grid=grid, chunks=1))
+    rows: list[dict[str, Any]] = []
+    for chunk in sweep.chunks(project):
+        reference = sweep.load_reference(sweep.reference_path(references, project, chunk.maneuver))
+        start = time.perf_counter()
+        rollouts = sweep.run_chunk(project, chunk, reference)
+        wall = time.perf_counter() - start
+        flown = sum(r.duration_s for r in rollouts)
+        rows.append({"maneuver": chunk.maneuver, "trims": len(rollouts),
+                     "completed": sum(r.completed for r in rollouts),
+                     "samples": sum(len(r.table) for r in rollouts), "wall_s": wall,
+                     "simulated_aircraft_s_per_wall_s": flown / wall})
+    result = {"sweep": rows, "total_wall_s": sum(r["wall_s"] for r in rows)}
+    if as_json:
+        _print_json(result)
+        return
+    for r in rows:
+        typer.echo(f"{r['maneuver']:>10}: {r['completed']}/{r['trims']} completed, {r['samples']} samples, "
+                   f"{r['wall_s']:.1f} s wall, {r['simulated_aircraft_s_per_wall_s']:.0f}x real time")
+    typer.echo(f"total {result['total_wall_s']:.1f} s")
+
+
 if __name__ == "__main__":
     main()

@@ -42,7 +42,7 @@ def task_runner(project: ProjectParams) -> Any:
         project.sweep.dask_address if project.sweep.task_runner == "dask" else "")
     if not address:
         return ThreadPoolTaskRunner(max_workers=max(1, project.sweep.chunks))
-    from prefect_dask import DaskTaskRunner
+    from prefect_dask.task_runners import DaskTaskRunner
 
     if address == "local":
         return DaskTaskRunner(cluster_kwargs={"n_workers": 2, "threads_per_worker": 1, "processes": True,

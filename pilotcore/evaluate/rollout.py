@@ -100,7 +100,7 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         aircraft.hold(commands)
         obs = aircraft.observation()
         deviation = np.abs(obs[:, _RATE_COLUMNS] - omega_ref).max(axis=1)
-        for i in np.flatnonzero(alive):
+        for i in np.flatnonzero(alive).tolist():
             reason = _departure(obs[i])
             if not reason and deviation[i] > config.pqr_deviation_limit_rps:
                 reason = f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}"

@@ -162,5 +162,6 @@ def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_di
 
 
 def _info(maneuver: str, r: Rollout) -> str:
-    outcome = "completed" if r.completed else "not completed: " + (r.terminated_reason or "; ".join(r.completion_reasons))
+    why = r.terminated_reason or "; ".join(r.completion_reasons)
+    outcome = "completed" if r.completed else f"not completed: {why}"
     return f"maneuver {maneuver}, trim {r.vt_fps:g} ft/s {r.h_ft:g} ft, policy ndi, {outcome}"

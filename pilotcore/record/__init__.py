@@ -53,7 +53,8 @@ def _log_rollout(rec: Any, rr: Any, entity: str, table: FloatArray, info: str) -
             rec.send_columns(f"{entity}/pqr/{name}_ref", indexes=times,
                              columns=rr.Scalars.columns(scalars=table[:, N_OBSERVATION_COLUMNS + k]))
     for name, column in _CONTROLS:
-        rec.send_columns(f"{entity}/controls/{name}", indexes=times, columns=rr.Scalars.columns(scalars=table[:, column]))
+        rec.send_columns(f"{entity}/controls/{name}", indexes=times,
+                         columns=rr.Scalars.columns(scalars=table[:, column]))
     if table.shape[1] > N_OBSERVATION_COLUMNS + 3:
         rec.send_columns(f"{entity}/lambda", indexes=times,
                          columns=rr.Scalars.columns(scalars=table[:, N_OBSERVATION_COLUMNS + 3]))
@@ -65,7 +66,7 @@ def write_recording(path: Path, stage: str, rollouts: Iterable[tuple[str, FloatA
     import rerun as rr
 
     with atomic_path(path) as tmp:
-        rec = rr.RecordingStream(f"pilotcore/{stage}", recording_id=f"{stage}-{path.stem}")
+        rec = rr.RecordingStream(f"pilotcore-{stage}", recording_id=f"{stage}-{path.stem}")
         rec.save(str(tmp))
         for rollout_id, table, info in rollouts:
             if len(table):
