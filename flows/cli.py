@@ -435,6 +435,7 @@ def eval_command(
 def bench_sweep_command(
     params: ParamsOption = Path("params.yaml"),
     references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    report: Annotated[Path | None, typer.Option("--report", help="Also write the PQR-MSE grid table here.")] = None,
     as_json: JsonOption = False,
 ) -> None:
     """The paper-grid NDI sweep (vt 600..900 step 50 x 8 altitudes 10,000..20,000 ft, both maneuvers), timed."""
@@ -450,17 +451,24 @@ def bench_sweep_command(
     grid = GridConfig(vt_fps=tuple(np.arange(600.0, 901.0, 50.0)), h_ft=tuple(np.linspace(10000.0, 20000.0, 8)))
     project = dataclasses.replace(project, sweep=dataclasses.replace(project.sweep, grid=grid, chunks=1))
     rows: list[dict[str, Any]] = []
+    flown: dict[str, Any] = {}
     for chunk in sweep.chunks(project):
         reference = sweep.load_reference(sweep.reference_path(references, project, chunk.maneuver))
         start = time.perf_counter()
         rollouts = sweep.run_chunk(project, chunk, reference)
         wall = time.perf_counter() - start
-        flown = sum(r.duration_s for r in rollouts)
+        flown[chunk.maneuver] = rollouts
+        simulated = sum(r.duration_s for r in rollouts)
         rows.append({"maneuver": chunk.maneuver, "trims": len(rollouts),
                      "completed": sum(r.completed for r in rollouts),
                      "samples": sum(len(r.table) for r in rollouts), "wall_s": wall,
-                     "simulated_aircraft_s_per_wall_s": flown / wall})
+                     "simulated_aircraft_s_per_wall_s": simulated / wall})
     result = {"sweep": rows, "total_wall_s": sum(r["wall_s"] for r in rows)}
+    if report is not None:
+        from pilotcore.data.io import atomic_path
+
+        with atomic_path(report) as tmp:
+            tmp.write_text(sweep.report_markdown(flown).replace("over the trim grid", "over the paper's grid"))
     if as_json:
         _print_json(result)
         return
