@@ -64,3 +64,28 @@ stages:
     metrics:
       - metrics/sweep.json:
           cache: false
+
+  bc:
+    cmd: pilot bc --params params.yaml --lake data/sweep --references data/references --models models/bc
+      --metrics metrics/bc.json --recording recordings/bc.rrd
+    deps:
+      - data/sweep
+      - data/references
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/policy.py
+      - pilotcore/evaluate/rollout.py
+      - flows/bc.py
+    params:
+      - bc
+      - evaluate
+      - ndi
+      - sweep.maneuvers
+      - sweep.grid
+      - sweep.demo_vt_fps
+      - sweep.demo_h_ft
+    outs:
+      - models/bc
+      - recordings/bc.rrd
+    metrics:
+      - metrics/bc.json:
+          cache: false

@@ -93,3 +93,21 @@ references:
   # P, Q, R and throttle references from each demo: zero-phase Gaussian smoothing, resampled to dt_s.
   smoothing_s: 0.1
   dt_s: 0.01
+
+bc:
+  # Quick profile: a small composite autoencoder (39,861 parameters). The paper's size (1,111,317 parameters,
+  # 105,749 outside the LSTMs) is the default of PolicyArchitecture: encoder 256 x 2, decoder 128, head 256-128.
+  architecture:
+    window: 50
+    encoder_hidden: 64
+    encoder_layers: 1
+    decoder_hidden: 32
+    head_hidden: [64]
+  epochs: 20
+  batch_size: 64
+  learning_rate: 0.002
+  patience: 4
+  reconstruction_weight: 1.0
+  seed: 0
+  bf16: false
+  threads: 2

@@ -390,7 +390,7 @@ def eval_command(
     h_ft: HOption,
     policy: Annotated[str, typer.Option("--policy", help="ndi (the expert, source only) or a model directory.")]
     = "ndi",
-    aircraft: Annotated[str, typer.Option("--aircraft", help="source (the expert flies the source model).")]
+    aircraft: Annotated[str, typer.Option("--aircraft", help="source, target, updated_target, jsbsim:<model>.")]
     = "source",
     references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
     recordings: Annotated[Path, typer.Option("--recordings", help="Folder of recordings.")] = Path("recordings/eval"),
@@ -401,28 +401,35 @@ def eval_command(
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.config import load_params
-    from pilotcore.evaluate.rollout import NDIPolicy, fly_reference
+    from pilotcore.evaluate.rollout import NDIPolicy, eval_record, fly_reference
     from pilotcore.learn.sweep import load_reference, reference_path, rollout_id
     from pilotcore.record import write_recording
 
     project = load_params(params)
-    if policy != "ndi":
-        raise PilotcoreError(f"--policy: '{policy}' is not available yet (learned policies arrive with the bc stage)")
-    if aircraft not in _SOURCE_NAMES:
-        raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; '{aircraft}' is a black box")
+    if policy == "ndi":
+        if aircraft not in _SOURCE_NAMES:
+            raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; "
+                                 f"'{aircraft}' is a black box")
+        controller: Any = NDIPolicy(project.ndi)
+    else:
+        from pilotcore.evaluate.rollout import WindowPolicyController
+        from pilotcore.learn.bc import TorchPolicy
+        from pilotcore.learn.policy import load_model
+
+        model, card = load_model(Path(policy))
+        if card.get("maneuver") not in (None, maneuver):
+            raise PilotcoreError(f"--policy: {policy} was trained for {card['maneuver']}, not {maneuver}")
+        controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
     maneuver_def = maneuvers.get(maneuver)
     reference = load_reference(reference_path(references, project, maneuver))
     plane = make_aircraft(aircraft, project)
     plane.reset_to(vt_fps, h_ft)
-    rollout = fly_reference(plane, NDIPolicy(project.ndi), reference, maneuver_def, project.evaluate,
+    rollout = fly_reference(plane, controller, reference, maneuver_def, project.evaluate,
                             [rollout_id(maneuver, vt_fps, h_ft)])[0]
-    path = recordings / f"{policy}-{aircraft}-{rollout.rollout_id}.rrd"
+    label = "ndi" if policy == "ndi" else Path(policy).name
+    path = recordings / f"{label}-{aircraft}-{rollout.rollout_id}.rrd"
     write_recording(path, "eval", [(rollout.rollout_id, rollout.table, f"policy {policy} on {aircraft}")])
-    result = {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": vt_fps, "h_ft": h_ft,
-              **rollout.metrics, "completed": rollout.completed,
-              "terminated_reason": rollout.terminated_reason or None,
-              "completion_reasons": list(rollout.completion_reasons),
-              "duration_s": rollout.duration_s, "recording": str(path)}
+    result = eval_record(rollout, maneuver, aircraft, policy, str(path))
     if as_json:
         _print_json(result)
     else:
@@ -476,6 +483,57 @@ def bench_sweep_command(
         typer.echo(f"{r['maneuver']:>10}: {r['completed']}/{r['trims']} completed, {r['samples']} samples, "
                    f"{r['wall_s']:.1f} s wall, {r['simulated_aircraft_s_per_wall_s']:.0f}x real time")
     typer.echo(f"total {result['total_wall_s']:.1f} s")
+
+
+@app.command("bc")
+@_friendly_errors
+def bc_command(
+    params: ParamsOption = Path("params.yaml"),
+    lake: Annotated[Path, typer.Option("--lake", help="The sweep's Parquet lake.")] = Path("data/sweep"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    models: Annotated[Path, typer.Option("--models", help="Model directories go here.")] = Path("models/bc"),
+    metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/bc.json"),
+    recording: Annotated[Path, typer.Option("--recording", help="Rerun recording.")] = Path("recordings/bc.rrd"),
+    as_json: JsonOption = False,
+) -> None:
+    """Stage ``bc``: behaviour cloning, one policy per maneuver (a Prefect flow), evaluated beside the NDI."""
+    from flows.bc import bc_flow
+
+    metrics = bc_flow(params, lake, references, models, metrics_out, recording)
+    if as_json:
+        _print_json(metrics)
+        return
+    for maneuver, m in metrics.items():
+        outcome = "completed" if m["bc"]["completed"] else "not completed"
+        typer.echo(f"{maneuver}: BC PQR-MSE {m['bc']['pqr_mse']:.4f} ({outcome}), "
+                   f"NDI {m['ndi']['pqr_mse']:.2e}; envelope completion {m['bc']['completion_rate']:.0%}")
+
+
+@bench_app.command("bc")
+@_friendly_errors
+def bench_bc_command(
+    seconds: Annotated[float, typer.Option("--seconds", help="Seconds per measurement.")] = 5.0,
+    quick: Annotated[bool, typer.Option("--quick", help="The quick profile's small network instead.")] = False,
+    params: ParamsOption = Path("params.yaml"),
+    as_json: JsonOption = False,
+) -> None:
+    """Training windows/s (float32 vs bfloat16 autocast), paper epoch time, inference for 56 aircraft."""
+    from pilotcore.config import load_params
+    from pilotcore.learn.bc import bench
+    from pilotcore.learn.policy import PolicyArchitecture
+
+    arch = load_params(params).bc.architecture if quick else PolicyArchitecture()
+    result = bench(arch, seconds)
+    if as_json:
+        _print_json(result)
+        return
+    typer.echo(f"parameters: {result['parameters']['total']:,}")
+    for name in ("float32", "bfloat16_autocast"):
+        row = result[name]
+        typer.echo(f"{name:>18}: {row['train_windows_per_s']:,.0f} windows/s, paper epoch {row['paper_epoch_s']:.0f} s")
+    inference = result["inference_56_aircraft"]
+    typer.echo(f"inference, 56 aircraft: {inference['policy_calls_per_s']:,.0f} calls/s; "
+               f"peak RSS {result['peak_rss_mb']:.0f} MB")
 
 
 if __name__ == "__main__":

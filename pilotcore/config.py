@@ -197,7 +197,7 @@ class DemosConfig:
         return tuple(zip(self.vt_fps, self.h_ft, strict=True))
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate")
+SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc")
 
 
 @dataclass(frozen=True)
@@ -216,6 +216,8 @@ class ProjectParams:
     """:class:`pilotcore.control.ndi.NDIConfig`."""
     evaluate: Any
     """:class:`pilotcore.evaluate.rollout.RolloutConfig`."""
+    bc: Any
+    """:class:`pilotcore.learn.bc.BCConfig`."""
     path: str
 
 
@@ -253,6 +255,7 @@ def load_params(path: Path | str = "params.yaml") -> ProjectParams:
         references=_references(raw.get("references")),
         ndi=_ndi(raw.get("ndi")),
         evaluate=_evaluate(raw.get("evaluate")),
+        bc=_bc(raw.get("bc")),
         path=str(path),
     )
 
@@ -300,6 +303,22 @@ def _evaluate(raw: Any) -> Any:
         raise ConfigError(f"evaluate.pqr_deviation_limit_rps: must be > 0, got {config.pqr_deviation_limit_rps!r}")
     if not 0.005 <= config.sample_dt_s <= 0.2:
         raise ConfigError(f"evaluate.sample_dt_s: must be in [0.005, 0.2] s, got {config.sample_dt_s!r}")
+    return config
+
+
+def _bc(raw: Any) -> Any:
+    from pilotcore.learn.bc import BCConfig
+
+    config = from_mapping(BCConfig, raw, "bc")
+    arch = config.architecture
+    for name in ("window", "encoder_hidden", "encoder_layers", "decoder_hidden"):
+        if getattr(arch, name) < 1:
+            raise ConfigError(f"bc.architecture.{name}: must be >= 1, got {getattr(arch, name)}")
+    for name in ("epochs", "batch_size", "patience", "threads"):
+        if getattr(config, name) < 1:
+            raise ConfigError(f"bc.{name}: must be >= 1, got {getattr(config, name)}")
+    if not 0.0 < config.learning_rate < 1.0:
+        raise ConfigError(f"bc.learning_rate: must be in (0, 1), got {config.learning_rate!r}")
     return config
 
 

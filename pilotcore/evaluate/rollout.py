@@ -145,3 +145,71 @@ class NDIPolicy:
         commands = self.controller.commands(source.state, source.param_matrix, omega_ref, omega_dot_ref,
                                             throttle_ref, dt_s)
         return commands, np.zeros(aircraft.n)
+
+
+class WindowPolicy(Protocol):
+    window_rows: int
+
+    def __call__(self, observations: FloatArray) -> FloatArray:
+        """(N, window_rows, 18) observation windows -> (N, 4) normalised commands."""
+        ...
+
+
+class WindowPolicyController:
+    """Any learned policy as a :class:`Controller`: it sees only the aircraft's 18-column outputs.
+
+    The policy acts every ``period_s`` (the sample period of its training data) and the command is held in
+    between. History before the start is the trim observation repeated.
+    """
+
+    def __init__(self, policy: WindowPolicy, period_s: float) -> None:
+        self.policy, self.period_s = policy, period_s
+        self.history = np.zeros((0, 0, N_OBSERVATION_COLUMNS))
+        self.held = np.zeros((0, 4))
+        self.step = 0
+
+    def reset(self, aircraft: Aircraft) -> None:
+        first = aircraft.observation()
+        self.history = np.repeat(first[:, None, :], self.policy.window_rows, axis=1)
+        self.held = aircraft.trim_commands
+        self.step = 0
+
+    def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
+                 throttle_ref: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        every = max(1, round(self.period_s / dt_s))
+        if self.step % every == 0:
+            obs = aircraft.observation()
+            # The previous row gets the command that was applied from it on (what the aircraft reports now),
+            # as every row of the training data carries its own command.
+            self.history[:, -1, ObsIndex.THROTTLE :] = obs[:, ObsIndex.THROTTLE :]
+            self.history = np.concatenate([self.history[:, 1:], obs[:, None, :]], axis=1)
+            self.held = np.clip(self.policy(self.history), [0.0, -1.0, -1.0, -1.0], 1.0)
+        self.step += 1
+        return self.held, np.ones(aircraft.n)
+
+
+def evaluate_points(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
+                    config: RolloutConfig, points: list[tuple[float, float]]) -> list[Rollout]:
+    """Reset ``aircraft`` to every (vt, h) point and fly the reference from all of them at once."""
+    vt = np.array([p[0] for p in points])
+    h = np.array([p[1] for p in points])
+    aircraft.reset_to(vt, h)
+    ids = [f"{maneuver.id}-vt{v:g}-h{a:g}" for v, a in points]
+    return fly_reference(aircraft, controller, reference, maneuver, config, ids)
+
+
+def envelope_summary(rollouts: list[Rollout]) -> dict[str, float]:
+    """Completion rate and the PQR-MSE median and max over a grid of rollouts (the DESIGN.md summary)."""
+    pqr = np.array([r.metrics["pqr_mse"] for r in rollouts if len(r.table)])
+    return {"completion_rate": float(np.mean([r.completed for r in rollouts])) if rollouts else 0.0,
+            "pqr_mse_median": float(np.median(pqr)) if pqr.size else float("nan"),
+            "pqr_mse_max": float(np.max(pqr)) if pqr.size else float("nan")}
+
+
+def eval_record(rollout: Rollout, maneuver: str, aircraft: str, policy: str, recording: str) -> dict[str, Any]:
+    """The ``pilot eval --json`` object of DESIGN.md for one rollout."""
+    return {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": rollout.vt_fps,
+            "h_ft": rollout.h_ft, **rollout.metrics, "completed": rollout.completed,
+            "terminated_reason": rollout.terminated_reason or None,
+            "completion_reasons": list(rollout.completion_reasons), "duration_s": rollout.duration_s,
+            "recording": recording}

@@ -1,0 +1,290 @@
+"""Behaviour cloning on the sweep lake: windows, a 70/25/5 split by rollout, Adam, early stopping, a card.
+
+Windows come straight from the Parquet lake through polars (no pandas): every rollout of a maneuver gives
+one window per sample (the first ``window - 1`` samples excepted), the target being that sample's command.
+The split is by rollout, so no window of a validation or test rollout is ever trained on. Loss: MSE of the
+predicted normalised commands plus ``reconstruction_weight`` times the MSE of the window reconstruction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import polars as pl
+import torch
+
+from pilotcore.learn.policy import (
+    N_FEATURES,
+    CompositeLSTMPolicy,
+    PolicyArchitecture,
+    features_from_table,
+    normalised_commands,
+    parameter_counts,
+)
+
+FloatArray = npt.NDArray[np.float64]
+SOURCE_LIMITS_DEG = np.array([25.0, 21.5, 30.0])
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """``params.yaml: bc``."""
+
+    architecture: PolicyArchitecture = field(default_factory=PolicyArchitecture)
+    epochs: int = 30
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    patience: int = 4
+    """Early stopping: epochs without a better validation loss."""
+    reconstruction_weight: float = 1.0
+    seed: int = 0
+    bf16: bool = False
+    """bfloat16 autocast (AMX on these CPUs); measured in ``pilot bench bc``."""
+    threads: int = 2
+
+
+@dataclass
+class Windows:
+    inputs: FloatArray
+    """(W, T, F) raw features."""
+    targets: FloatArray
+    """(W, 4) normalised commands."""
+    rollouts: list[str]
+
+
+def load_rollouts(lake: Path, maneuver: str) -> dict[str, FloatArray]:
+    """Rollout id -> (K, 22) table of one maneuver, in time order."""
+    frame = (pl.scan_parquet(str(lake / f"maneuver={maneuver}" / "**" / "*.parquet"), hive_partitioning=False)
+             .sort(["rollout_id", "t_s"]).collect())
+    numeric = [c for c in frame.columns if c != "rollout_id"]
+    out = {}
+    for (rollout_id,), group in frame.group_by("rollout_id", maintain_order=True):
+        out[str(rollout_id)] = group.select(numeric).to_numpy().astype(np.float64)
+    return out
+
+
+def data_hash(lake: Path, maneuver: str) -> str:
+    digest = hashlib.sha256()
+    for path in sorted((lake / f"maneuver={maneuver}").rglob("*.parquet")):
+        digest.update(str(path.relative_to(lake)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def split_rollouts(ids: list[str], seed: int) -> dict[str, list[str]]:
+    """70/25/5 by rollout (at least one rollout in validation; test only when there are enough)."""
+    order = list(np.random.default_rng(seed).permutation(sorted(ids)))
+    n = len(order)
+    n_test = round(0.05 * n) if n >= 10 else (1 if n >= 5 else 0)
+    n_val = max(1, round(0.25 * n))
+    return {"test": order[:n_test], "validation": order[n_test:n_test + n_val], "train": order[n_test + n_val:]}
+
+
+def make_windows(tables: dict[str, FloatArray], ids: list[str], window: int) -> Windows:
+    inputs, targets, owners = [], [], []
+    for rollout_id in ids:
+        table = tables[rollout_id]
+        if len(table) < window:
+            continue
+        features = features_from_table(table, SOURCE_LIMITS_DEG)
+        view = np.lib.stride_tricks.sliding_window_view(features, window, axis=0).transpose(0, 2, 1)
+        inputs.append(view)
+        targets.append(normalised_commands(table, SOURCE_LIMITS_DEG)[window - 1 :])
+        owners += [rollout_id] * len(view)
+    if not inputs:
+        return Windows(np.zeros((0, window, N_FEATURES)), np.zeros((0, 4)), [])
+    return Windows(np.concatenate(inputs), np.concatenate(targets), owners)
+
+
+def _loss(model: CompositeLSTMPolicy, x: torch.Tensor, y: torch.Tensor, weight: float, bf16: bool) -> torch.Tensor:
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        commands, reconstruction = model(x)
+    prediction = torch.mean((commands.float() - y) ** 2)
+    return prediction + weight * torch.mean((reconstruction.float() - x) ** 2)
+
+
+def evaluate_loss(model: CompositeLSTMPolicy, windows: Windows, config: BCConfig) -> float:
+    if not len(windows.inputs):
+        return float("nan")
+    model.eval()
+    total = 0.0
+    with torch.no_grad():
+        for start in range(0, len(windows.inputs), 1024):
+            x = model.normalise(torch.as_tensor(windows.inputs[start : start + 1024], dtype=torch.float32))
+            y = torch.as_tensor(windows.targets[start : start + 1024], dtype=torch.float32)
+            total += float(_loss(model, x, y, config.reconstruction_weight, config.bf16)) * len(x)
+    return total / len(windows.inputs)
+
+
+def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config: BCConfig,
+        label: str = "bc") -> dict[str, Any]:
+    """Adam with early stopping on the validation loss; the model ends with its best weights."""
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    rng = np.random.default_rng(config.seed)
+    optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
+    x_all = model.normalise(torch.as_tensor(train.inputs, dtype=torch.float32))
+    y_all = torch.as_tensor(train.targets, dtype=torch.float32)
+    best, best_state, stale, history = float("inf"), None, 0, []
+    start = time.perf_counter()
+    for epoch in range(config.epochs):
+        model.train()
+        order = torch.as_tensor(rng.permutation(len(x_all)))
+        running = 0.0
+        for b in range(0, len(order), config.batch_size):
+            idx = order[b : b + config.batch_size]
+            loss = _loss(model, x_all[idx], y_all[idx], config.reconstruction_weight, config.bf16)
+            optimiser.zero_grad()
+            loss.backward()  # type: ignore[no-untyped-call]
+            optimiser.step()
+            running += float(loss.detach()) * len(idx)
+        val = evaluate_loss(model, validation, config)
+        history.append({"epoch": epoch + 1, "train_loss": running / len(x_all), "validation_loss": val})
+        print(f"[{label}] epoch {epoch + 1}/{config.epochs} train {running / len(x_all):.5f} val {val:.5f}",
+              file=sys.stderr, flush=True)
+        if val < best - 1e-7:
+            best, stale = val, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+            if stale >= config.patience:
+                break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    seconds = time.perf_counter() - start
+    return {"history": history, "best_validation_loss": best, "epochs_run": len(history), "train_seconds": seconds,
+            "windows_per_s": len(x_all) * len(history) / max(seconds, 1e-9)}
+
+
+def normaliser(train: Windows) -> tuple[FloatArray, FloatArray]:
+    """Per-feature min and span of the training windows (span 1 for a constant feature)."""
+    flat = train.inputs.reshape(-1, N_FEATURES)
+    lo, hi = flat.min(axis=0), flat.max(axis=0)
+    span = np.where(hi - lo > 1e-9, hi - lo, 1.0)
+    return lo, span
+
+
+def train_policy(lake: Path, maneuver: str, config: BCConfig) -> tuple[CompositeLSTMPolicy, dict[str, Any]]:
+    """Windows from the lake, split by rollout, fit; returns the model and its card (without metrics)."""
+    tables = load_rollouts(lake, maneuver)
+    split = split_rollouts(list(tables), config.seed)
+    window = config.architecture.window
+    data = {name: make_windows(tables, ids, window) for name, ids in split.items()}
+    lo, span = normaliser(data["train"])
+    torch.manual_seed(config.seed)
+    model = CompositeLSTMPolicy(config.architecture, lo, span)
+    result = fit(model, data["train"], data["validation"], config, label=f"bc {maneuver}")
+    result["test_loss"] = evaluate_loss(model, data["test"], config)
+    card = {
+        "stage": "bc", "maneuver": maneuver, "data_hash": data_hash(lake, maneuver), "split": split,
+        "windows": {k: len(v.inputs) for k, v in data.items()},
+        "normalisation": {"feature_min": lo.tolist(), "feature_span": span.tolist()},
+        "params": dataclasses.asdict(config), "training": result, "counts": parameter_counts(model),
+    }
+    return model, card
+
+
+class TorchPolicy:
+    """A trained model as the evaluator's policy: observation windows (N, T+1, 18) -> commands (N, 4)."""
+
+    def __init__(self, model: CompositeLSTMPolicy, limits_deg: FloatArray = SOURCE_LIMITS_DEG) -> None:
+        self.model = model.eval()
+        self.limits = limits_deg
+        self.window_rows = model.arch.window + 1
+
+    def __call__(self, observations: FloatArray) -> FloatArray:
+        n = observations.shape[0]
+        feats = np.stack([features_from_table(observations[i], self.limits)[1:] for i in range(n)])
+        with torch.no_grad():
+            x = self.model.normalise(torch.as_tensor(feats, dtype=torch.float32))
+            commands, _ = self.model(x)
+        return np.asarray(commands.numpy(), dtype=np.float64)
+
+
+def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_path: Path,
+              recording: Path) -> dict[str, Any]:
+    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid."""
+    from pilotcore import maneuvers
+    from pilotcore.aircraft.factory import make_aircraft
+    from pilotcore.data.io import write_json
+    from pilotcore.evaluate.rollout import (
+        NDIPolicy,
+        WindowPolicyController,
+        envelope_summary,
+        eval_record,
+        evaluate_points,
+    )
+    from pilotcore.learn.policy import save_model
+    from pilotcore.learn.sweep import load_reference, reference_path
+    from pilotcore.record import write_recording
+
+    metrics: dict[str, Any] = {}
+    recorded = []
+    for maneuver_id in project.sweep.maneuvers:
+        model, card = train_policy(lake, maneuver_id, project.bc)
+        maneuver = maneuvers.get(maneuver_id)
+        reference = load_reference(reference_path(references, project, maneuver_id))
+        grid = list(project.sweep.grid.points())
+        points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
+        bc_runs = evaluate_points(make_aircraft("source", project), WindowPolicyController(
+            TorchPolicy(model), project.evaluate.sample_dt_s), reference, maneuver, project.evaluate, points)
+        ndi_runs = evaluate_points(make_aircraft("source", project), NDIPolicy(project.ndi), reference, maneuver,
+                                   project.evaluate, points[:1])
+        metrics[maneuver_id] = {
+            "bc": {**eval_record(bc_runs[0], maneuver_id, "source", "bc", str(recording)),
+                   **envelope_summary(bc_runs)},
+            "ndi": eval_record(ndi_runs[0], maneuver_id, "source", "ndi", str(recording)),
+        }
+        card["metrics"] = metrics[maneuver_id]
+        save_model(model, models / maneuver_id, card)
+        recorded += [(f"bc-{r.rollout_id}", r.table, f"bc policy, {r.terminated_reason or 'flown to the end'}")
+                     for r in bc_runs]
+        recorded.append((f"ndi-{ndi_runs[0].rollout_id}", ndi_runs[0].table, "ndi expert"))
+    write_json(metrics, metrics_path)
+    write_recording(recording, "bc", recorded)
+    return metrics
+
+
+def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2) -> dict[str, Any]:
+    """Training windows/s in float32 and bfloat16 autocast, epoch time for the paper's 39,480 windows, and
+    policy inference for a batch of 56 aircraft; all in this process, on random windows of the right shape."""
+    import resource
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = CompositeLSTMPolicy(architecture, np.zeros(N_FEATURES), np.ones(N_FEATURES))
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.rand(64, architecture.window, N_FEATURES)
+    y = torch.rand(64, 4)
+    rows: dict[str, Any] = {"parameters": parameter_counts(model)}
+    for name, use_bf16 in (("float32", False), ("bfloat16_autocast", True)):
+        done, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds or done == 0:
+            loss = _loss(model, x, y, 1.0, use_bf16)
+            optimiser.zero_grad()
+            loss.backward()  # type: ignore[no-untyped-call]
+            optimiser.step()
+            done += len(x)
+        rate = done / (time.perf_counter() - start)
+        rows[name] = {"train_windows_per_s": rate, "paper_epoch_s": 39_480 / rate}
+    model.eval()
+    batch = torch.rand(56, architecture.window, N_FEATURES)
+    calls, start = 0, time.perf_counter()
+    with torch.no_grad():
+        while time.perf_counter() - start < seconds or calls == 0:
+            model(batch)
+            calls += 1
+    rows["inference_56_aircraft"] = {"policy_calls_per_s": calls / (time.perf_counter() - start),
+                                     "aircraft_decisions_per_s": 56 * calls / (time.perf_counter() - start)}
+    rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rows["speedup_bf16_vs_float32"] = (rows["bfloat16_autocast"]["train_windows_per_s"]
+                                       / rows["float32"]["train_windows_per_s"])
+    return rows
