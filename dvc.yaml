@@ -67,7 +67,7 @@ stages:
 
   bc:
     cmd: pilot bc --params params.yaml --lake data/sweep --references data/references --models models/bc
-      --metrics metrics/bc.json --recording recordings/bc.rrd
+      --metrics metrics/bc.json --recording recordings/bc.rrd --reports reports/bc
     deps:
       - data/sweep
       - data/references
@@ -86,6 +86,8 @@ stages:
     outs:
       - models/bc
       - recordings/bc.rrd
+      - reports/bc:
+          cache: false
     metrics:
       - metrics/bc.json:
           cache: false

@@ -382,22 +382,52 @@ def sweep_command(
                    f"PQR-MSE median {m['pqr_mse_median']:.2e} max {m['pqr_mse_max']:.2e} rad^2/s^2")
 
 
+def _values(text: str, name: str) -> list[float]:
+    """``750`` or an inclusive range ``600:900:50``."""
+    try:
+        parts = [float(x) for x in text.split(":")]
+    except ValueError:
+        raise PilotcoreError(f"{name}: expected a number or start:stop:step, got '{text}'") from None
+    if len(parts) == 1:
+        return parts
+    if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+        raise PilotcoreError(f"{name}: a range is start:stop:step with step > 0 and stop >= start, got '{text}'")
+    return [float(v) for v in np.arange(parts[0], parts[1] + 1e-9, parts[2])]
+
+
+def _perturbed(plane: Any, seed: int) -> None:
+    """Seeded perturbation of the start: alpha +-2 deg, phi +-10 deg, body rates +-0.1 rad/s (source only)."""
+    from pilotcore.aircraft.state import StateIndex
+
+    if not hasattr(plane, "reset_states"):
+        raise PilotcoreError("--perturb: only the source model's initial state can be set directly")
+    rng = np.random.default_rng(seed)
+    x = plane.state
+    n = x.shape[0]
+    x[:, StateIndex.ALPHA_RAD] += np.radians(rng.uniform(-2.0, 2.0, n))
+    x[:, StateIndex.PHI_RAD] += np.radians(rng.uniform(-10.0, 10.0, n))
+    x[:, [StateIndex.P_RPS, StateIndex.Q_RPS, StateIndex.R_RPS]] += rng.uniform(-0.1, 0.1, (n, 3))
+    plane.reset_states(x, plane.trim_commands, plane.param_matrix)
+
+
 @app.command("eval")
 @_friendly_errors
 def eval_command(
     maneuver: Annotated[str, typer.Option("--maneuver", help="split_s or chandelle.")],
-    vt_fps: VtOption,
-    h_ft: HOption,
+    vt_fps: Annotated[str, typer.Option("--vt-fps", help="Trim airspeed ft/s, or a grid start:stop:step.")],
+    h_ft: Annotated[str, typer.Option("--h-ft", help="Trim altitude ft, or a grid start:stop:step.")],
     policy: Annotated[str, typer.Option("--policy", help="ndi (the expert, source only) or a model directory.")]
     = "ndi",
     aircraft: Annotated[str, typer.Option("--aircraft", help="source, target, updated_target, jsbsim:<model>.")]
     = "source",
+    perturb: Annotated[bool, typer.Option("--perturb", help="Start from a seeded perturbed state.")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the perturbation.")] = 0,
     references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
     recordings: Annotated[Path, typer.Option("--recordings", help="Folder of recordings.")] = Path("recordings/eval"),
     params: ParamsOption = Path("params.yaml"),
     as_json: JsonOption = False,
 ) -> None:
-    """Fly a policy along a maneuver's reference from one trim; the paper's P/Q/R MSE and completion."""
+    """Fly a policy along a maneuver's reference from one trim or a grid; the paper's P/Q/R MSE, completion."""
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.config import load_params
@@ -422,19 +452,27 @@ def eval_command(
         controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
     maneuver_def = maneuvers.get(maneuver)
     reference = load_reference(reference_path(references, project, maneuver))
+    points = [(v, h) for h in _values(h_ft, "--h-ft") for v in _values(vt_fps, "--vt-fps")]
     plane = make_aircraft(aircraft, project)
-    plane.reset_to(vt_fps, h_ft)
-    rollout = fly_reference(plane, controller, reference, maneuver_def, project.evaluate,
-                            [rollout_id(maneuver, vt_fps, h_ft)])[0]
+    plane.reset_to([p[0] for p in points], [p[1] for p in points])
+    if perturb:
+        _perturbed(plane, seed)
+    rollouts = fly_reference(plane, controller, reference, maneuver_def, project.evaluate,
+                             [rollout_id(maneuver, v, h) for v, h in points])
     label = "ndi" if policy == "ndi" else Path(policy).name
-    path = recordings / f"{label}-{aircraft}-{rollout.rollout_id}.rrd"
-    write_recording(path, "eval", [(rollout.rollout_id, rollout.table, f"policy {policy} on {aircraft}")])
-    result = eval_record(rollout, maneuver, aircraft, policy, str(path))
+    tag = f"-perturbed{seed}" if perturb else ""
+    path = recordings / (f"{label}-{aircraft}-{rollouts[0].rollout_id}{tag}.rrd" if len(points) == 1
+                         else f"{label}-{aircraft}-{maneuver}-grid{tag}.rrd")
+    write_recording(path, "eval", [(r.rollout_id, r.table, f"policy {policy} on {aircraft}") for r in rollouts])
+    results = [eval_record(r, maneuver, aircraft, policy, str(path)) for r in rollouts]
     if as_json:
-        _print_json(result)
-    else:
-        typer.echo(f"{maneuver} by {policy} on {aircraft} at {vt_fps:g}/{h_ft:g}: PQR-MSE {result['pqr_mse']:.2e} "
-                   f"rad^2/s^2, {'completed' if rollout.completed else 'not completed'} -> {path}")
+        _print_json(results[0] if len(results) == 1 else results)
+        return
+    typer.echo(f"{'vt_fps':>7} {'h_ft':>7} {'p_mse':>9} {'q_mse':>9} {'r_mse':>9} {'pqr_mse':>9} completed")
+    for r in results:
+        typer.echo(f"{r['vt_fps']:>7g} {r['h_ft']:>7g} {r['p_mse']:>9.2e} {r['q_mse']:>9.2e} {r['r_mse']:>9.2e} "
+                   f"{r['pqr_mse']:>9.2e} {'yes' if r['completed'] else 'no: ' + (r['terminated_reason'] or '')}")
+    typer.echo(f"recording: {path}")
 
 
 @bench_app.command("sweep")
@@ -494,12 +532,13 @@ def bc_command(
     models: Annotated[Path, typer.Option("--models", help="Model directories go here.")] = Path("models/bc"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/bc.json"),
     recording: Annotated[Path, typer.Option("--recording", help="Rerun recording.")] = Path("recordings/bc.rrd"),
+    reports: Annotated[Path, typer.Option("--reports", help="Folder of the figures.")] = Path("reports/bc"),
     as_json: JsonOption = False,
 ) -> None:
     """Stage ``bc``: behaviour cloning, one policy per maneuver (a Prefect flow), evaluated beside the NDI."""
     from flows.bc import bc_flow
 
-    metrics = bc_flow(params, lake, references, models, metrics_out, recording)
+    metrics = bc_flow(params, lake, references, models, metrics_out, recording, reports)
     if as_json:
         _print_json(metrics)
         return

@@ -55,3 +55,58 @@ def plot_flight(table: FloatArray, title: str, out: Path) -> Path:
         fig.savefig(tmp, format="png", dpi=80)
     plt.close(fig)
     return out
+
+
+def plot_trajectories(tables: dict[str, FloatArray], title: str, out: Path) -> Path:
+    """3-D flight paths of several policies flying the same maneuver from the same trim (paper-style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(8, 6), constrained_layout=True)
+    ax = fig.add_subplot(projection="3d")
+    for label, table in tables.items():
+        if len(table):
+            ax.plot(table[:, ObsIndex.PE_FT], table[:, ObsIndex.PN_FT], table[:, ObsIndex.H_FT], label=label)
+            ax.scatter(*table[-1, [ObsIndex.PE_FT, ObsIndex.PN_FT, ObsIndex.H_FT]], marker="x")
+    ax.set_xlabel("east (ft)")
+    ax.set_ylabel("north (ft)")
+    ax.set_zlabel("altitude (ft)")
+    ax.legend()
+    ax.set_title(title)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=80)
+    plt.close(fig)
+    return out
+
+
+def plot_envelope(points: list[tuple[float, float]], pqr_mse: list[float], completed: list[bool], title: str,
+                  out: Path) -> Path:
+    """Heatmap of PQR-MSE (log scale) over the trim grid; completed cells marked with a dot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    vts, hs = sorted({p[0] for p in points}), sorted({p[1] for p in points})
+    grid = np.full((len(hs), len(vts)), np.nan)
+    for (vt, h), value in zip(points, pqr_mse, strict=True):
+        grid[hs.index(h), vts.index(vt)] = value
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    finite = grid[np.isfinite(grid) & (grid > 0)]
+    norm = LogNorm(vmin=finite.min(), vmax=max(finite.max(), finite.min() * 1.01)) if finite.size else None
+    image = ax.imshow(grid, origin="lower", aspect="auto", norm=norm, cmap="viridis")
+    fig.colorbar(image, ax=ax, label="PQR-MSE (rad²/s²)")
+    for (vt, h), done in zip(points, completed, strict=True):
+        ax.text(vts.index(vt), hs.index(h), "●" if done else "✕", ha="center", va="center", color="white")
+    ax.set_xticks(range(len(vts)), [f"{v:g}" for v in vts])
+    ax.set_yticks(range(len(hs)), [f"{h:g}" for h in hs])
+    ax.set_xlabel("trim airspeed (ft/s)")
+    ax.set_ylabel("trim altitude (ft)")
+    ax.set_title(f"{title}  (● completed, ✕ not)")
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=80)
+    plt.close(fig)
+    return out

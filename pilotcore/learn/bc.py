@@ -210,7 +210,7 @@ class TorchPolicy:
 
 
 def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_path: Path,
-              recording: Path) -> dict[str, Any]:
+              recording: Path, reports: Path = Path("reports/bc")) -> dict[str, Any]:
     """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid."""
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
@@ -222,6 +222,7 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
         eval_record,
         evaluate_points,
     )
+    from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
     from pilotcore.learn.policy import save_model
     from pilotcore.learn.sweep import load_reference, reference_path
     from pilotcore.record import write_recording
@@ -243,6 +244,10 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
                    **envelope_summary(bc_runs)},
             "ndi": eval_record(ndi_runs[0], maneuver_id, "source", "ndi", str(recording)),
         }
+        plot_trajectories({"BC": bc_runs[0].table, "NDI expert (reference replicated)": ndi_runs[0].table},
+                          f"{maneuver_id}, source, 750 ft/s 15,000 ft", reports / f"{maneuver_id}_trajectory.png")
+        plot_envelope(points, [r.metrics["pqr_mse"] for r in bc_runs], [r.completed for r in bc_runs],
+                      f"BC {maneuver_id} over the grid", reports / f"{maneuver_id}_envelope.png")
         card["metrics"] = metrics[maneuver_id]
         save_model(model, models / maneuver_id, card)
         recorded += [(f"bc-{r.rollout_id}", r.table, f"bc policy, {r.terminated_reason or 'flown to the end'}")
