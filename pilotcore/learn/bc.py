@@ -215,6 +215,7 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.data.io import write_json
+    from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
     from pilotcore.evaluate.rollout import (
         NDIPolicy,
         WindowPolicyController,
@@ -222,7 +223,6 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
         eval_record,
         evaluate_points,
     )
-    from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
     from pilotcore.learn.policy import save_model
     from pilotcore.learn.sweep import load_reference, reference_path
     from pilotcore.record import write_recording
