@@ -91,3 +91,30 @@ stages:
     metrics:
       - metrics/bc.json:
           cache: false
+
+  cdagger:
+    cmd: pilot cdagger --params params.yaml --bc-models models/bc --lake data/sweep --references data/references
+      --data data/cdagger --models models/cdagger --metrics metrics/cdagger.json
+    deps:
+      - models/bc
+      - data/sweep
+      - data/references
+      - pilotcore/learn/cdagger.py
+      - pilotcore/learn/bc.py
+      - flows/cdagger.py
+    params:
+      - cdagger
+      - bc
+      - ndi
+      - evaluate
+      - sweep.maneuvers
+      - sweep.grid
+    outs:
+      # persist: an interrupted run keeps its finished iterations and resumes at the next one.
+      - data/cdagger:
+          persist: true
+      - models/cdagger:
+          persist: true
+    metrics:
+      - metrics/cdagger.json:
+          cache: false

@@ -111,3 +111,23 @@ bc:
   seed: 0
   bf16: false
   threads: 2
+
+cdagger:
+  # Confidence-DAgger (Algorithm 1). lambda = 1 when every axis tracks within c_g * max(|ref|, rate_floor_rps).
+  iterations: 2
+  epsilon_pqr_rps: 0.001
+  gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
+  rate_floor_rps: 0.05
+  epochs_per_iteration: 20
+  learning_rate: 0.0005
+  dagger_beta: 0.5
+  stable:
+    alpha_min_deg: -15.0
+    alpha_max_deg: 30.0
+    nz_min_g: -4.0
+    nz_max_g: 9.0
+    max_p_rps: 4.0
+    max_q_rps: 2.0
+    max_r_rps: 1.0
+    min_h_ft: 1000.0
+    min_vt_fps: 250.0

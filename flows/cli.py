@@ -575,5 +575,29 @@ def bench_bc_command(
                f"peak RSS {result['peak_rss_mb']:.0f} MB")
 
 
+@app.command("cdagger")
+@_friendly_errors
+def cdagger_command(
+    params: ParamsOption = Path("params.yaml"),
+    bc_models: Annotated[Path, typer.Option("--bc-models", help="The bc stage's models.")] = Path("models/bc"),
+    lake: Annotated[Path, typer.Option("--lake", help="The sweep's Parquet lake.")] = Path("data/sweep"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    data: Annotated[Path, typer.Option("--data", help="Aggregated data per iteration.")] = Path("data/cdagger"),
+    models: Annotated[Path, typer.Option("--models", help="Models per iteration.")] = Path("models/cdagger"),
+    metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/cdagger.json"),
+    as_json: JsonOption = False,
+) -> None:
+    """Stage ``cdagger``: Confidence-DAgger iterations per maneuver (resumable Prefect tasks)."""
+    from flows.cdagger import cdagger_flow
+
+    summary = cdagger_flow(params, bc_models, lake, references, data, models, metrics_out)
+    if as_json:
+        _print_json(summary)
+        return
+    for maneuver, rows in summary.items():
+        cells = ", ".join(f"{name} {row['pqr_mse']:.4f}" for name, row in rows.items())
+        typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+
+
 if __name__ == "__main__":
     main()

@@ -197,7 +197,7 @@ class DemosConfig:
         return tuple(zip(self.vt_fps, self.h_ft, strict=True))
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc")
+SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc", "cdagger")
 
 
 @dataclass(frozen=True)
@@ -218,6 +218,8 @@ class ProjectParams:
     """:class:`pilotcore.evaluate.rollout.RolloutConfig`."""
     bc: Any
     """:class:`pilotcore.learn.bc.BCConfig`."""
+    cdagger: Any
+    """:class:`pilotcore.learn.cdagger.CDaggerConfig`."""
     path: str
 
 
@@ -256,6 +258,7 @@ def load_params(path: Path | str = "params.yaml") -> ProjectParams:
         ndi=_ndi(raw.get("ndi")),
         evaluate=_evaluate(raw.get("evaluate")),
         bc=_bc(raw.get("bc")),
+        cdagger=_cdagger(raw.get("cdagger")),
         path=str(path),
     )
 
@@ -319,6 +322,17 @@ def _bc(raw: Any) -> Any:
             raise ConfigError(f"bc.{name}: must be >= 1, got {getattr(config, name)}")
     if not 0.0 < config.learning_rate < 1.0:
         raise ConfigError(f"bc.learning_rate: must be in (0, 1), got {config.learning_rate!r}")
+    return config
+
+
+def _cdagger(raw: Any) -> Any:
+    from pilotcore.learn.cdagger import CDaggerConfig
+
+    config = from_mapping(CDaggerConfig, raw, "cdagger")
+    if config.iterations < 1:
+        raise ConfigError(f"cdagger.iterations: must be >= 1, got {config.iterations}")
+    if any(g <= 0.0 for g in config.gain_candidates):
+        raise ConfigError(f"cdagger.gain_candidates: every gain must be > 0, got {list(config.gain_candidates)}")
     return config
 
 

@@ -26,12 +26,13 @@ from pilotcore.learn.policy import (
     CompositeLSTMPolicy,
     PolicyArchitecture,
     features_from_table,
-    normalised_commands,
     parameter_counts,
 )
 
 FloatArray = npt.NDArray[np.float64]
 SOURCE_LIMITS_DEG = np.array([25.0, 21.5, 30.0])
+LABELLED_WIDTH = 26
+"""Rollout columns (18 + 4 references/lambda) plus 4 expert-label columns."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,10 @@ def make_windows(tables: dict[str, FloatArray], ids: list[str], window: int) -> 
         features = features_from_table(table, SOURCE_LIMITS_DEG)
         view = np.lib.stride_tricks.sliding_window_view(features, window, axis=0).transpose(0, 2, 1)
         inputs.append(view)
-        targets.append(normalised_commands(table, SOURCE_LIMITS_DEG)[window - 1 :])
+        # C-DAgger tables carry the expert's labels after the 22 rollout columns; BC tables are the expert's own.
+        labelled = table.shape[1] >= LABELLED_WIDTH
+        commands = table[:, LABELLED_WIDTH - 4 : LABELLED_WIDTH] if labelled else table[:, 14:18]
+        targets.append((commands / np.array([1.0, *SOURCE_LIMITS_DEG]))[window - 1 :])
         owners += [rollout_id] * len(view)
     if not inputs:
         return Windows(np.zeros((0, window, N_FEATURES)), np.zeros((0, 4)), [])
