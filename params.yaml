@@ -114,7 +114,7 @@ bc:
 
 cdagger:
   # Confidence-DAgger (Algorithm 1). lambda = 1 when every axis tracks within c_g * max(|ref|, rate_floor_rps).
-  iterations: 2
+  iterations: 4
   epsilon_pqr_rps: 0.001
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05
