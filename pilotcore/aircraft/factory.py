@@ -23,6 +23,3 @@ def make_aircraft(name: str, project: ProjectParams) -> Any:
         return JSBSimAircraft(TargetParams.from_mapping({"model": name[len("jsbsim:"):]}, f"--aircraft {name}"))
     raise PilotcoreError(f"--aircraft: unknown aircraft '{name}'; available: {', '.join(NAMES)}")
 
-
-def params_hash(aircraft: Any) -> str:
-    return str(aircraft.params.content_hash())

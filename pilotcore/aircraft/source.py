@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.aircraft import f16
+from pilotcore.aircraft.envelope import departure_reason
 from pilotcore.aircraft.params import N_PARAMS, AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
 from pilotcore.aircraft.trim import TrimResult, trim
@@ -138,20 +139,6 @@ class SourceAircraft:
         return obs
 
 
-def departure_reason(x: FloatArray) -> str:
-    """Why a single 16-state has departed controlled flight, or "" if it has not."""
-    if not np.all(np.isfinite(x)):
-        return "state is not finite"
-    if x[StateIndex.VT_FPS] < MIN_AIRSPEED_FPS:
-        return f"airspeed {x[StateIndex.VT_FPS]:.0f} ft/s below {MIN_AIRSPEED_FPS:g} ft/s"
-    if x[StateIndex.H_FT] < 0.0:
-        return f"altitude {x[StateIndex.H_FT]:.0f} ft below sea level"
-    return ""
-
-
-MIN_AIRSPEED_FPS = 50.0
-
-
 def replay(
     aircraft: SourceAircraft, trims: TrimResult, t_s: FloatArray, controls: FloatArray
 ) -> FloatArray:
@@ -173,7 +160,8 @@ def replay(
         if k + 1 == len(t_s):
             break
         aircraft.advance(commands[k : k + 1], float(t_s[k + 1] - t_s[k]))
-        reason = departure_reason(aircraft.state[0])
+        # An open-loop replay may fly slow or steep on purpose: only a state the model cannot mean stops it.
+        reason = departure_reason(aircraft.observation()[0], min_airspeed_fps=50.0, max_alpha_deg=90.0)
         if reason:
-            raise DepartureError(f"aircraft departed between t={t_s[k]:g} s and t={t_s[k + 1]:g} s: {reason}")
+            raise DepartureError(f"aircraft {reason} between t={t_s[k]:g} s and t={t_s[k + 1]:g} s")
     return out

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.aircraft.envelope import departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Assessment, Maneuver, Phase, assess, wrap_deg
@@ -200,20 +201,8 @@ def fly(aircraft: Aircraft, maneuver: Maneuver, vt_fps: float, h_ft: float, conf
             break
         aircraft.step(command[None, :], n_steps=sub)
         obs = aircraft.observation()[0]
-        departed = _departure(obs)
+        departed = departure_reason(obs)
         if departed:
             break
     table = np.array(rows).reshape(-1, N_OBSERVATION_COLUMNS)
     return Flight(table, assess(maneuver, table), tuple(pilot.memory.log), departed)
-
-
-def _departure(obs: FloatArray) -> str:
-    if not np.all(np.isfinite(obs)):
-        return "state is not finite"
-    if obs[ObsIndex.VT_FPS] < 150.0:
-        return f"airspeed {obs[ObsIndex.VT_FPS]:.0f} ft/s"
-    if abs(obs[ObsIndex.ALPHA_RAD]) > 40.0 * RAD_PER_DEG:
-        return f"alpha {obs[ObsIndex.ALPHA_RAD] * DEG_PER_RAD:.0f} deg"
-    if obs[ObsIndex.H_FT] < 0.0:
-        return "hit the ground"
-    return ""

@@ -14,10 +14,10 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.aircraft.envelope import departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Maneuver, assess
-from pilotcore.units import DEG_PER_RAD
 
 FloatArray = npt.NDArray[np.float64]
 ROLLOUT_EXTRA_COLUMNS = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda")
@@ -68,18 +68,6 @@ def tracking_metrics(table: FloatArray) -> dict[str, float]:
     return {"p_mse": float(mse[0]), "q_mse": float(mse[1]), "r_mse": float(mse[2]), "pqr_mse": float(mse.mean())}
 
 
-def _departure(obs: FloatArray) -> str:
-    if not np.all(np.isfinite(obs)):
-        return "departed: state is not finite"
-    if obs[ObsIndex.VT_FPS] < 150.0:
-        return f"departed: airspeed {obs[ObsIndex.VT_FPS]:.0f} ft/s"
-    if abs(obs[ObsIndex.ALPHA_RAD]) * DEG_PER_RAD > 45.0:
-        return f"departed: alpha {obs[ObsIndex.ALPHA_RAD] * DEG_PER_RAD:.0f} deg (beyond the tables)"
-    if obs[ObsIndex.H_FT] < 0.0:
-        return "departed: below sea level"
-    return ""
-
-
 def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
                   config: RolloutConfig, rollout_ids: list[str]) -> list[Rollout]:
     """Fly every (already reset) aircraft of the batch along ``reference`` (rows on ``aircraft.dt_s``)."""
@@ -101,7 +89,7 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         obs = aircraft.observation()
         deviation = np.abs(obs[:, _RATE_COLUMNS] - omega_ref).max(axis=1)
         for i in np.flatnonzero(alive).tolist():
-            reason = _departure(obs[i])
+            reason = departure_reason(obs[i])
             if not reason and deviation[i] > config.pqr_deviation_limit_rps:
                 reason = f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}"
             if reason:

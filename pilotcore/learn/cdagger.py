@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
@@ -248,8 +249,6 @@ def run_maneuver(project: Any, maneuver_id: str, bc_model: Any, lake: Any, refer
             model, it_card = load_model(directory)  # resume: this iteration already ran with these inputs
             new_tables = {}
             for path in sorted((Path(out_data) / f"iter={k}" / f"maneuver={maneuver_id}").glob("*.parquet")):
-                import pyarrow.parquet as pq
-
                 table = pq.read_table(path)
                 new_tables[path.stem] = np.column_stack([table.column(c).to_numpy() for c in table.column_names
                                                          if c != "rollout_id"])
