@@ -19,7 +19,7 @@ def _row(**values: float) -> np.ndarray:
 def test_departure_reasons() -> None:
     assert departure_reason(_row()) == ""
     assert departure_reason(_row(q_rps=np.nan)) == "departed: state is not finite"
-    assert departure_reason(_row(vt_fps=120.0)).startswith("departed: airspeed 120 ft/s below 150")
+    assert departure_reason(_row(vt_fps=120.0)).startswith("departed: airspeed 120.0 ft/s below 150")
     assert departure_reason(_row(alpha_rad=np.radians(50.0))).startswith("departed: alpha 50 deg beyond 45")
     assert departure_reason(_row(h_ft=-5.0)) == "departed: below sea level"
     # The open-loop replay's looser limits.

@@ -19,7 +19,7 @@ def departure_reason(obs: npt.NDArray[np.float64], min_airspeed_fps: float = MIN
     if not np.all(np.isfinite(obs)):
         return "departed: state is not finite"
     if obs[ObsIndex.VT_FPS] < min_airspeed_fps:
-        return f"departed: airspeed {obs[ObsIndex.VT_FPS]:.0f} ft/s below {min_airspeed_fps:g} ft/s"
+        return f"departed: airspeed {obs[ObsIndex.VT_FPS]:.1f} ft/s below {min_airspeed_fps:g} ft/s"
     alpha_deg = obs[ObsIndex.ALPHA_RAD] * DEG_PER_RAD
     if abs(alpha_deg) > max_alpha_deg:
         return f"departed: alpha {alpha_deg:.0f} deg beyond {max_alpha_deg:g} deg"
