@@ -73,7 +73,9 @@ stages:
       - data/references
       - pilotcore/learn/bc.py
       - pilotcore/learn/policy.py
-      - pilotcore/evaluate/rollout.py
+      - pilotcore/evaluate
+      - pilotcore/aircraft
+      - pilotcore/control
       - flows/bc.py
     params:
       - bc
@@ -101,6 +103,9 @@ stages:
       - data/references
       - pilotcore/learn/cdagger.py
       - pilotcore/learn/bc.py
+      - pilotcore/evaluate
+      - pilotcore/aircraft
+      - pilotcore/control
       - flows/cdagger.py
     params:
       - cdagger
