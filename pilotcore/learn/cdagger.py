@@ -163,11 +163,24 @@ def fly_candidates(project: Any, learner: Any, reference: FloatArray, maneuver: 
     return {"candidates": result}
 
 
+def _code_hash() -> str:
+    """The learning and evaluation code an iteration runs: a change to it invalidates resumable iterations."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for name in ("learn/cdagger.py", "learn/bc.py", "learn/policy.py", "evaluate/rollout.py", "control/ndi.py"):
+        digest.update((root / name).read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def _input_hash(*parts: Any) -> str:
     import hashlib
     import json
 
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    payload = json.dumps([_code_hash(), *parts], sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def evaluate_alone(project: Any, model: Any, reference: FloatArray, maneuver: Any,
