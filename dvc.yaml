@@ -96,7 +96,8 @@ stages:
 
   cdagger:
     cmd: pilot cdagger --params params.yaml --bc-models models/bc --lake data/sweep --references data/references
-      --data data/cdagger --models models/cdagger --metrics metrics/cdagger.json
+      --data data/cdagger --models models/cdagger --metrics metrics/cdagger.json --recordings recordings/cdagger
+      --reports reports/cdagger
     deps:
       - models/bc
       - data/sweep
@@ -120,6 +121,133 @@ stages:
           persist: true
       - models/cdagger:
           persist: true
+      - recordings/cdagger:
+          persist: true
+      - reports/cdagger:
+          cache: false
     metrics:
       - metrics/cdagger.json:
+          cache: false
+
+  dagger:
+    cmd: pilot cdagger --params params.yaml --bc-models models/bc --lake data/sweep --references data/references
+      --data data/dagger --models models/dagger --metrics metrics/dagger.json --method dagger --recordings recordings/dagger
+      --reports reports/dagger
+    deps:
+      - models/bc
+      - data/sweep
+      - data/references
+      - pilotcore/learn/cdagger.py
+      - pilotcore/learn/bc.py
+      - pilotcore/evaluate
+      - pilotcore/aircraft
+      - pilotcore/control
+      - flows/cdagger.py
+    params:
+      - cdagger
+      - bc
+      - ndi
+      - evaluate
+      - sweep.maneuvers
+      - sweep.grid
+    outs:
+      # persist: an interrupted run keeps its finished iterations and resumes at the next one.
+      - data/dagger:
+          persist: true
+      - models/dagger:
+          persist: true
+      - recordings/dagger:
+          persist: true
+      - reports/dagger:
+          cache: false
+    metrics:
+      - metrics/dagger.json:
+          cache: false
+
+  tl:
+    cmd: pilot tl --params params.yaml --demos datasets/demos --references data/references --models models
+      --metrics metrics/tl.json --recording recordings/tl.rrd --reports reports/tl
+    deps:
+      # The source policy is models/<tl.source_stage> (cdagger by default; bc also listed so either works).
+      - models/cdagger
+      - models/bc
+      - datasets
+      - data/references
+      - pilotcore/learn/transfer.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/policy.py
+      - pilotcore/evaluate
+      - pilotcore/aircraft
+      - flows/tl.py
+    params:
+      - tl
+      - bc
+      - evaluate
+      - demos.sample_dt_s
+      - demos.min_samples
+      - sweep.maneuvers
+      - sweep.demo_vt_fps
+      - sweep.demo_h_ft
+      - aircraft.target
+    outs:
+      - models/tl
+      - models/tl_scratch
+      - recordings/tl.rrd
+      - reports/tl:
+          cache: false
+    metrics:
+      - metrics/tl.json:
+          cache: false
+
+  adapt:
+    cmd: pilot adapt --params params.yaml --tl-models models/tl --references data/references --models models
+      --metrics metrics/adapt.json --recording recordings/adapt.rrd --reports reports/adapt --plots plots/adapt
+    deps:
+      - models/tl
+      - data/references
+      - pilotcore/learn/adapt.py
+      - pilotcore/learn/residual.py
+      - pilotcore/learn/env.py
+      - pilotcore/learn/transfer.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/policy.py
+      - pilotcore/evaluate
+      - pilotcore/aircraft
+      - pilotcore/control/ndi.py
+      - flows/adapt.py
+    params:
+      - adapt
+      - evaluate
+      - ndi
+      - aircraft
+      - sweep.maneuvers
+      - sweep.demo_vt_fps
+      - sweep.demo_h_ft
+    outs:
+      - models/adapt
+      - models/adapt_scratch
+      - recordings/adapt.rrd
+      - recordings/adapt_training.rrd
+      - reports/adapt:
+          cache: false
+    metrics:
+      - metrics/adapt.json:
+          cache: false
+    plots:
+      - plots/adapt:
+          cache: false
+          x: timesteps
+          y: episode_reward
+
+  report:
+    # The paper-style tables of every stage, from the metrics (also pasted into README.md by `pilot report`).
+    cmd: pilot report --metrics metrics --out reports/results.md
+    deps:
+      - metrics/cdagger.json
+      - metrics/dagger.json
+      - metrics/tl.json
+      - metrics/adapt.json
+      - pilotcore/report.py
+    outs:
+      - reports/results.md:
           cache: false

@@ -114,13 +114,19 @@ bc:
 
 cdagger:
   # Confidence-DAgger (Algorithm 1). lambda = 1 when every axis tracks within c_g * max(|ref|, rate_floor_rps).
-  iterations: 4
+  iterations: 8
   epsilon_pqr_rps: 0.001
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05
   epochs_per_iteration: 20
+  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all).
+  max_train_windows: 6000
   learning_rate: 0.0005
+  # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).
   dagger_beta: 0.5
+  seed: 0
+  # Off-grid trims no rollout trains on (inside the grid's span): the envelope is judged there too.
+  held_out: [[725.0, 13500.0], [775.0, 14000.0], [720.0, 14500.0], [780.0, 13000.0]]
   stable:
     alpha_min_deg: -15.0
     alpha_max_deg: 30.0
@@ -131,3 +137,44 @@ cdagger:
     max_r_rps: 1.0
     min_h_ft: 1000.0
     min_vt_fps: 250.0
+
+tl:
+  # Transfer learning (the paper's table): LSTMs frozen, the rest fine-tuned on ONE target demo (750/15,000).
+  source_stage: cdagger
+  learning_rate: 0.00005
+  batch_size: 64
+  epochs: 2000
+  patience: 200
+  validation_fraction: 0.15
+  # The same architecture trained from scratch on the one demo (all layers), for comparison.
+  scratch_learning_rate: 0.002
+  scratch_epochs: 300
+  scratch_patience: 30
+  # Weight increases (fraction of the target's 20,630 lb; inertias scaled alike) the TL policy is flown at.
+  weight_sweep: [0.0, 0.1, 0.2, 0.3, 0.4]
+  seed: 0
+
+adapt:
+  # Residual TD3 (the paper's table): A = A_TL + c_rl * A_RL on the updated target, trained in simulation only.
+  aircraft: updated_target
+  env:
+    c_rl: 0.1
+    pqr_deviation_limit_rps: 1.0
+    period_s: 0.05
+  timesteps: 10000
+  learning_rate: 0.001
+  gamma: 0.99
+  batch_size: 128
+  tau: 0.05
+  policy_delay: 8
+  target_update_interval: 4
+  noise_std: 0.1
+  noise_decay: 0.00001
+  noise_theta: 0.15
+  net_arch: [256, 256]
+  buffer_size: 200000
+  # TD3 from scratch (no base policy) at the same budget, with full authority.
+  scratch_c_rl: 1.0
+  weight_sweep: [0.0, 0.1, 0.2, 0.3, 0.4]
+  seed: 0
+  threads: 2

@@ -1,8 +1,9 @@
-"""The ``cdagger`` flow: Confidence-DAgger per maneuver, each iteration a Prefect task.
+"""The ``cdagger`` flow: Confidence-DAgger (or the plain-DAgger baseline) per maneuver, each maneuver's
+iterations a Prefect task.
 
 An iteration's outputs (its data partition and model directory, whose card records a hash of the iteration's
-inputs: the parent model's weights, the data, the parameters) are its persisted result: a re-run after an
-interruption finds the finished iterations by that hash and resumes at the next unfinished one.
+inputs: the parent model's weights, the data, the parameters, the code) are its persisted result: a re-run after
+an interruption finds the finished iterations by that hash and resumes at the next unfinished one.
 """
 
 from __future__ import annotations
@@ -10,27 +11,39 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, task
+from prefect import flow, get_run_logger, task
 
 from pilotcore.config import load_params
 from pilotcore.data.io import write_json
 from pilotcore.learn import cdagger
 
+_NOT_METRICS = ("search", "training", "completion_reasons", "envelope")
+
 
 @task(retries=1)
 def run_maneuver(params: Path, maneuver: str, bc_models: Path, lake: Path, references: Path, data: Path,
-                 models: Path) -> dict[str, Any]:
-    return cdagger.run_maneuver(load_params(params), maneuver, bc_models / maneuver, lake, references, data, models)
+                 models: Path, method: str, recordings: Path | None) -> dict[str, Any]:
+    result = cdagger.run_maneuver(load_params(params), maneuver, bc_models / maneuver, lake, references, data,
+                                  models, method=method, out_recordings=recordings)
+    logger = get_run_logger()
+    for h in result["history"]:
+        logger.info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, grid completion %.0f %%, held-out %.0f %%",
+                    method, maneuver, h["iteration"], h["pqr_mse"], 100 * h["completion_rate"],
+                    100 * h.get("held_out_completion_rate", float("nan")))
+    return result
 
 
 @flow(name="cdagger", log_prints=True)
 def cdagger_flow(params: Path, bc_models: Path, lake: Path, references: Path, data: Path, models: Path,
-                 metrics: Path) -> dict[str, Any]:
+                 metrics: Path, method: str = "cdagger", recordings: Path | None = None,
+                 reports: Path | None = None) -> dict[str, Any]:
     project = load_params(params)
-    results = {m: run_maneuver(params, m, bc_models, lake, references, data, models)
+    results = {m: run_maneuver(params, m, bc_models, lake, references, data, models, method, recordings)
                for m in project.sweep.maneuvers}
     summary = {m: {f"it{h['iteration']}" if h["iteration"] else "bc": {
-        k: v for k, v in h.items() if k not in ("search", "training", "completion_reasons")}
+        k: v for k, v in h.items() if k not in _NOT_METRICS}
         for h in r["history"]} for m, r in results.items()}
     write_json(summary, metrics)
+    if reports is not None:
+        cdagger.write_reports({m: r["history"] for m, r in results.items()}, project, method, reports)
     return summary

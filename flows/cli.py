@@ -441,7 +441,15 @@ def eval_command(
             raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; "
                                  f"'{aircraft}' is a black box")
         controller: Any = NDIPolicy(project.ndi)
-    else:
+    maneuver_def = maneuvers.get(maneuver)
+    reference = load_reference(reference_path(references, project, maneuver))
+    if policy != "ndi" and (Path(policy) / "actor.pt").exists():
+        from pilotcore.learn.adapt import residual_controller
+
+        controller, card = residual_controller(Path(policy), reference)
+        if card.get("maneuver") not in (None, maneuver):
+            raise PilotcoreError(f"--policy: {policy} was trained for {card['maneuver']}, not {maneuver}")
+    elif policy != "ndi":
         from pilotcore.evaluate.rollout import WindowPolicyController
         from pilotcore.learn.bc import TorchPolicy
         from pilotcore.learn.policy import load_model
@@ -450,8 +458,6 @@ def eval_command(
         if card.get("maneuver") not in (None, maneuver):
             raise PilotcoreError(f"--policy: {policy} was trained for {card['maneuver']}, not {maneuver}")
         controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
-    maneuver_def = maneuvers.get(maneuver)
-    reference = load_reference(reference_path(references, project, maneuver))
     points = [(v, h) for h in _values(h_ft, "--h-ft") for v in _values(vt_fps, "--vt-fps")]
     plane = make_aircraft(aircraft, project)
     plane.reset_to([p[0] for p in points], [p[1] for p in points])
@@ -585,18 +591,122 @@ def cdagger_command(
     data: Annotated[Path, typer.Option("--data", help="Aggregated data per iteration.")] = Path("data/cdagger"),
     models: Annotated[Path, typer.Option("--models", help="Models per iteration.")] = Path("models/cdagger"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/cdagger.json"),
+    method: Annotated[str, typer.Option(
+        "--method", help="cdagger (Algorithm 1) or dagger (the baseline).")] = "cdagger",
+    recordings: Annotated[Path | None, typer.Option(
+        "--recordings", help="Folder for one Rerun file per iteration and maneuver.")] = None,
+    reports: Annotated[Path | None, typer.Option("--reports", help="Folder for the table and envelope maps.")] = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Stage ``cdagger``: Confidence-DAgger iterations per maneuver (resumable Prefect tasks)."""
+    """Stage ``cdagger`` (or ``dagger``): (Confidence-)DAgger iterations per maneuver, resumable."""
+    from pilotcore.learn.cdagger import METHODS
+
+    if method not in METHODS:
+        raise PilotcoreError(f"--method: unknown '{method}'; known: {', '.join(METHODS)}")
     from flows.cdagger import cdagger_flow
 
-    summary = cdagger_flow(params, bc_models, lake, references, data, models, metrics_out)
+    summary = cdagger_flow(params, bc_models, lake, references, data, models, metrics_out, method, recordings, reports)
     if as_json:
         _print_json(summary)
         return
     for maneuver, rows in summary.items():
         cells = ", ".join(f"{name} {row['pqr_mse']:.4f}" for name, row in rows.items())
         typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+
+
+@app.command("tl")
+@_friendly_errors
+def tl_command(
+    params: ParamsOption = Path("params.yaml"),
+    source_models: Annotated[Path | None, typer.Option(
+        "--source-models", help="Source policies (default: models/<tl.source_stage>).")] = None,
+    demos: Annotated[Path, typer.Option("--demos", help="Target demonstrations.")] = Path("datasets/demos"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    models: Annotated[Path, typer.Option(
+        "--models", help="Writes <models>/tl and <models>/tl_scratch.")] = Path("models"),
+    metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/tl.json"),
+    recording: Annotated[Path, typer.Option(
+        "--recording", help="Rerun file of every flight.")] = Path("recordings/tl.rrd"),
+    reports: Annotated[Path, typer.Option("--reports", help="Folder for the table and figures.")] = Path("reports/tl"),
+    as_json: JsonOption = False,
+) -> None:
+    """Stage ``tl``: freeze the LSTMs, fine-tune on ONE target demo; zero-shot, scratch and heavier-target checks."""
+    from pilotcore.config import load_params
+
+    project = load_params(params)
+    source = source_models or Path("models") / project.tl.source_stage
+    for maneuver in project.sweep.maneuvers:
+        if not (source / maneuver / "card.json").exists():
+            raise PilotcoreError(f"--source-models: no {maneuver} policy in {source} (run the "
+                                 f"{project.tl.source_stage} stage first)")
+    from flows.tl import tl_flow
+
+    result = tl_flow(params, source, demos, references, models, metrics_out, recording, reports)
+    if as_json:
+        _print_json(result)
+        return
+    for maneuver, rows in result.items():
+        cells = ", ".join(f"{name} {rows[name]['pqr_mse']:.4f}{'' if rows[name]['completed'] else ' (not completed)'}"
+                          for name in ("zero_shot", "scratch", "tl"))
+        typer.echo(f"{maneuver}: PQR-MSE on the target at 750/15,000: {cells}")
+
+
+@app.command("adapt")
+@_friendly_errors
+def adapt_command(
+    params: ParamsOption = Path("params.yaml"),
+    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    models: Annotated[Path, typer.Option(
+        "--models", help="Writes <models>/adapt and <models>/adapt_scratch.")] = Path("models"),
+    metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/adapt.json"),
+    recording: Annotated[Path, typer.Option(
+        "--recording", help="Rerun file of every flight (and <name>_training.rrd of the curves).")]
+    = Path("recordings/adapt.rrd"),
+    reports: Annotated[Path, typer.Option(
+        "--reports", help="Folder for the table and figures.")] = Path("reports/adapt"),
+    plots: Annotated[Path, typer.Option("--plots", help="Folder of DVC plot files.")] = Path("plots/adapt"),
+    as_json: JsonOption = False,
+) -> None:
+    """Stage ``adapt``: residual TD3 on the updated target on top of the TL policy; baselines beside it."""
+    from pilotcore.config import load_params
+
+    project = load_params(params)
+    for maneuver in project.sweep.maneuvers:
+        if not (tl_models / maneuver / "card.json").exists():
+            raise PilotcoreError(f"--tl-models: no {maneuver} policy in {tl_models} (run the tl stage first)")
+    from flows.adapt import adapt_flow
+
+    result = adapt_flow(params, tl_models, references, models, metrics_out, recording, reports, plots)
+    if as_json:
+        _print_json(result)
+        return
+    for maneuver, rows in result.items():
+        cells = ", ".join(f"{name} {rows[name]['pqr_mse']:.4f}{'' if rows[name]['completed'] else ' (not completed)'}"
+                          for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"))
+        typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+
+
+@app.command("report")
+@_friendly_errors
+def report_command(
+    metrics: Annotated[Path, typer.Option("--metrics", help="Folder of the stages' metrics JSON.")] = Path("metrics"),
+    out: Annotated[Path, typer.Option("--out", help="Markdown file to write.")] = Path("reports/results.md"),
+    readme: Annotated[Path | None, typer.Option(
+        "--readme", help="Also replace the generated results block of this README.")] = None,
+) -> None:
+    """Stage ``report``: the paper-style tables of every stage, generated from the metrics."""
+    from pilotcore.data.io import atomic_path
+    from pilotcore.report import results_markdown, update_readme
+
+    if not metrics.is_dir():
+        raise PilotcoreError(f"--metrics: {metrics} is not a folder")
+    markdown = results_markdown(metrics)
+    with atomic_path(out) as tmp:
+        tmp.write_text(f"# Results\n\n{markdown}\n")
+    if readme is not None:
+        update_readme(readme, markdown)
+    typer.echo(f"wrote {out}" + (f" and the results block of {readme}" if readme else ""))
 
 
 if __name__ == "__main__":

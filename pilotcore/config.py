@@ -197,7 +197,8 @@ class DemosConfig:
         return tuple(zip(self.vt_fps, self.h_ft, strict=True))
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc", "cdagger")
+SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc", "cdagger",
+            "tl", "adapt")
 
 
 @dataclass(frozen=True)
@@ -220,6 +221,10 @@ class ProjectParams:
     """:class:`pilotcore.learn.bc.BCConfig`."""
     cdagger: Any
     """:class:`pilotcore.learn.cdagger.CDaggerConfig`."""
+    tl: Any
+    """:class:`pilotcore.learn.transfer.TransferConfig`."""
+    adapt: Any
+    """:class:`pilotcore.learn.residual.AdaptConfig`."""
     path: str
 
 
@@ -259,6 +264,8 @@ def load_params(path: Path | str = "params.yaml") -> ProjectParams:
         evaluate=_evaluate(raw.get("evaluate")),
         bc=_bc(raw.get("bc")),
         cdagger=_cdagger(raw.get("cdagger")),
+        tl=_tl(raw.get("tl")),
+        adapt=_adapt(raw.get("adapt")),
         path=str(path),
     )
 
@@ -334,6 +341,18 @@ def _cdagger(raw: Any) -> Any:
     if any(g <= 0.0 for g in config.gain_candidates):
         raise ConfigError(f"cdagger.gain_candidates: every gain must be > 0, got {list(config.gain_candidates)}")
     return config
+
+
+def _tl(raw: Any) -> Any:
+    from pilotcore.learn.transfer import TransferConfig
+
+    return from_mapping(TransferConfig, raw, "tl")
+
+
+def _adapt(raw: Any) -> Any:
+    from pilotcore.learn.residual import AdaptConfig
+
+    return from_mapping(AdaptConfig, raw, "adapt")
 
 
 def target_params(aircraft: Mapping[str, Any], name: str) -> Any:

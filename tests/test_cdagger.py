@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
-import dataclasses
+import hashlib
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
+import yaml
 
-from pilotcore.config import GridConfig, load_params
+from pilotcore.config import load_params
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.learn import bc, cdagger, sweep
-from pilotcore.learn.policy import PolicyArchitecture, load_model, save_model
+from pilotcore.learn.policy import load_model, save_model
 from pilotcore.maneuvers.reference import write_references
+from pilotcore.record import read_entity_rows
 
 
 def test_switching_rule_with_floor() -> None:
@@ -49,20 +57,32 @@ def test_stable_set_flags_what_it_should() -> None:
     assert cdagger.StableSet().violated(obs).tolist() == [False, True, True]
 
 
+TINY_OVERRIDES = {
+    "sweep": {"grid": {"vt_fps": [700.0, 750.0], "h_ft": [15000.0]}, "chunks": 1, "maneuvers": ["chandelle"]},
+    "bc": {"architecture": {"window": 20, "encoder_hidden": 16, "encoder_layers": 1, "decoder_hidden": 8,
+                            "head_hidden": [16]}, "epochs": 2, "threads": 1},
+    "cdagger": {"iterations": 2, "epochs_per_iteration": 2, "gain_candidates": [0.2, 1.0], "epsilon_pqr_rps": 1e-6,
+                "held_out": [[725.0, 15000.0]]},
+}
+
+
+def _merge(base: dict, override: dict) -> dict:  # type: ignore[type-arg]
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merge(base.get(key, {}), value) if isinstance(value, dict) else value
+    return out
+
+
 @pytest.fixture(scope="module")
 def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    base = load_params(repo_root / "params.yaml")
     out = tmp_path_factory.mktemp("cdagger")
+    raw = yaml.safe_load((repo_root / "params.yaml").read_text())
+    (out / "params.yaml").write_text(yaml.safe_dump(_merge(raw, TINY_OVERRIDES)))
+    project = load_params(out / "params.yaml")
     refs = out / "references"
-    write_references(sorted((repo_root / "datasets" / "demos").glob("chandelle*.parquet")), refs, base.references,
-                     Limits(sample_dt_s=base.demos.sample_dt_s, min_samples=base.demos.min_samples))
-    grid = GridConfig(vt_fps=(700.0, 750.0), h_ft=(15000.0,))
-    tiny = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
-    project = dataclasses.replace(
-        base, sweep=dataclasses.replace(base.sweep, grid=grid, chunks=1, maneuvers=("chandelle",)),
-        bc=dataclasses.replace(base.bc, architecture=tiny, epochs=2, threads=1),
-        cdagger=dataclasses.replace(base.cdagger, iterations=2, epochs_per_iteration=1, gain_candidates=(0.2, 1.0),
-                                    epsilon_pqr_rps=1e-6))
+    write_references(sorted((repo_root / "datasets" / "demos").glob("chandelle*.parquet")), refs,
+                     project.references, Limits(sample_dt_s=project.demos.sample_dt_s,
+                                                min_samples=project.demos.min_samples))
     chunk = sweep.chunks(project)[0]
     rollouts = sweep.run_chunk(project, chunk, sweep.load_reference(sweep.reference_path(refs, project, "chandelle")))
     sweep.write_lake(project, {"chandelle": rollouts}, out / "lake", out / "m.json", out / "r.md", out / "s.rrd", refs)
@@ -71,21 +91,110 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
     return project, out, refs
 
 
-def test_interrupted_run_resumes_with_identical_results(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def _files(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*.parquet"))}
+
+
+@pytest.fixture(scope="module")
+def straight(setup, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """An uninterrupted run (the reference the interrupted ones must reproduce)."""
     project, out, refs = setup
+    root = tmp_path_factory.mktemp("straight")
+    result = cdagger.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
+                                  root / "data", root / "models")
+    return root, result
+
+
+def test_interrupted_run_resumes_with_identical_results(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    project, out, refs = setup
+    root, reference = straight
     args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
-    straight = cdagger.run_maneuver(*args, tmp_path / "a" / "data", tmp_path / "a" / "models")
     # "Interrupted" after iteration 1, then the full run resumes from what iteration 1 left on disk.
     cdagger.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models", iterations=1)
     first_card = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
     resumed = cdagger.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models")
     again = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
     assert again["weights_sha256"] == first_card["weights_sha256"]  # iteration 1 was reused, not re-run
-    a, _ = load_model(tmp_path / "a" / "models" / "chandelle")
+    a, _ = load_model(root / "models" / "chandelle")
     b, _ = load_model(tmp_path / "b" / "models" / "chandelle")
     for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
         assert torch.equal(x, y), name
-    assert [h["pqr_mse"] for h in straight["history"]] == [h["pqr_mse"] for h in resumed["history"]]
-    parts = sorted((tmp_path / "a" / "data").rglob("*.parquet"))
-    assert parts and [p.relative_to(tmp_path / "a") for p in parts] == [
-        p.relative_to(tmp_path / "b") for p in sorted((tmp_path / "b" / "data").rglob("*.parquet"))]
+    assert [h["pqr_mse"] for h in reference["history"]] == [h["pqr_mse"] for h in resumed["history"]]
+    assert _files(root / "data") and _files(root / "data") == _files(tmp_path / "b" / "data")
+
+
+def test_stale_partition_files_do_not_leak_into_a_resumed_run(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A file left in an iteration's partition by another run (another gain's rollouts) is ignored on resume
+    and removed when the iteration re-runs."""
+    project, out, refs = setup
+    _, reference = straight
+    args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
+    cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    partition = tmp_path / "data" / "iter=1" / "maneuver=chandelle"
+    first = sorted(partition.glob("*.parquet"))[0]
+    stale = partition / "chandelle-vt700-h15000-cg9-it1.parquet"
+    stale.write_bytes(first.read_bytes())
+    resumed = cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models")
+    assert [h["pqr_mse"] for h in resumed["history"]] == [h["pqr_mse"] for h in reference["history"]]
+    (tmp_path / "models" / "chandelle" / "iter_1" / "card.json").unlink()  # force iteration 1 to re-run
+    cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    assert not stale.exists()
+
+
+def test_held_out_trims_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
+    root, result = straight
+    final = result["history"][-1]
+    assert [row[:2] for row in final["envelope"]] == [[750.0, 15000.0], [700.0, 15000.0], [725.0, 15000.0]]
+    assert "held_out_completion_rate" in final
+    trained_on = {p.stem for p in (root / "data").rglob("*.parquet")}
+    assert trained_on and not any("vt725" in name for name in trained_on)
+
+
+def test_dagger_baseline_mixes_by_beta_through_the_same_code(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    project, out, refs = setup
+    result = cdagger.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
+                                  tmp_path / "data", tmp_path / "models", method="dagger",
+                                  out_recordings=tmp_path / "rec")
+    first, second = result["history"][1], result["history"][2]
+    assert first["expert_probability"] == 1.0 and first["lambda_sum"] == 0.0  # iteration 1: all expert
+    assert second["expert_probability"] == 0.5 and 0.35 < second["lambda_fraction"] < 0.65
+    rows = read_entity_rows(tmp_path / "rec" / "chandelle" / "iter_2.rrd")
+    assert any(path.endswith("/lambda") and n > 0 for path, n in rows.items())
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """The real fault: ``pilot cdagger`` killed with SIGKILL inside iteration 2, then run again."""
+    from prefect.settings import PREFECT_API_URL
+
+    _, out, _ = setup
+    root, _ = straight
+    env = {**os.environ, "PREFECT_API_URL": str(PREFECT_API_URL.value())}
+    command = [sys.executable, "-m", "flows.cli", "cdagger", "--params", str(out / "params.yaml"),
+               "--bc-models", str(out / "bc"), "--lake", str(out / "lake"), "--references", str(out / "references"),
+               "--data", str(tmp_path / "data"), "--models", str(tmp_path / "models"),
+               "--metrics", str(tmp_path / "metrics.json")]
+    first_done = tmp_path / "models" / "chandelle" / "iter_1" / "card.json"
+    second_done = tmp_path / "models" / "chandelle" / "iter_2" / "card.json"
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               start_new_session=True)
+    deadline = time.monotonic() + 240
+    while not first_done.exists():
+        assert process.poll() is None, process.stderr.read().decode()[-2000:] if process.stderr else ""
+        assert time.monotonic() < deadline, "iteration 1 never finished"
+        time.sleep(0.02)
+    time.sleep(0.5)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL
+    assert not second_done.exists(), "iteration 2 had finished: the kill was not mid-iteration"
+    for path in (tmp_path / "data").rglob("*.parquet"):
+        pq.read_table(path)  # no partial Parquet under a final name
+    finished = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr[-2000:]
+    a, _ = load_model(root / "models" / "chandelle")
+    b, _ = load_model(tmp_path / "models" / "chandelle")
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), name
+    assert _files(root / "data") == _files(tmp_path / "data")

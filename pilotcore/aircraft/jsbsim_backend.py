@@ -132,6 +132,24 @@ def _modified_aircraft_path(params: TargetParams) -> Path:
     return target
 
 
+MASS_TAGS = ("emptywt", "ixx", "iyy", "izz", "ixz")
+
+
+def model_mass_balance(model: str) -> dict[str, float]:
+    """The shipped model's empty weight (lbf) and empty-aircraft inertias (slug ft^2), by XML tag."""
+    mass = ET.parse(jsbsim_root() / "aircraft" / model / f"{model}.xml").getroot().find("mass_balance")
+    values = {tag: float(node.text) for tag in MASS_TAGS
+              if mass is not None and (node := mass.find(tag)) is not None and node.text}
+    if set(values) != set(MASS_TAGS):
+        raise ConfigError(f"jsbsim model {model}: mass_balance lacks {sorted(set(MASS_TAGS) - set(values))}")
+    return values
+
+
+def gross_weight_lbf(params: TargetParams, vt_fps: float = 750.0, h_ft: float = 15000.0) -> float:
+    """The aircraft's weight with its fuel and payload as trimmed (``inertia/weight-lbs``)."""
+    return float(new_fdm(params, vt_fps, h_ft)["inertia/weight-lbs"])
+
+
 def new_fdm(params: TargetParams, vt_fps: float, h_ft: float) -> Any:
     """A quiet, trimmed JSBSim instance with fuel frozen and trim tabs folded into the commands."""
     os.environ.setdefault("JSBSIM_DEBUG", "0")

@@ -68,10 +68,21 @@ def tracking_metrics(table: FloatArray) -> dict[str, float]:
     return {"p_mse": float(mse[0]), "q_mse": float(mse[1]), "r_mse": float(mse[2]), "pqr_mse": float(mse.mean())}
 
 
+def on_step(reference: FloatArray, dt_s: float) -> FloatArray:
+    """``reference`` (rows: t, P, Q, R, throttle, P_dot, Q_dot, R_dot) linearly resampled to the aircraft's step
+    ``dt_s`` (JSBSim steps at 1/120 s, the references are on the source's 0.01 s); unchanged when they agree."""
+    t = reference[:, 0]
+    if len(t) < 2 or abs((t[-1] - t[0]) / (len(t) - 1) - dt_s) < 1e-9:
+        return reference
+    times = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt_s + 1e-9)) + 1) * dt_s
+    return np.column_stack([times, *[np.interp(times, t, reference[:, j]) for j in range(1, reference.shape[1])]])
+
+
 def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
                   config: RolloutConfig, rollout_ids: list[str]) -> list[Rollout]:
-    """Fly every (already reset) aircraft of the batch along ``reference`` (rows on ``aircraft.dt_s``)."""
+    """Fly every (already reset) aircraft of the batch along ``reference`` (resampled to ``aircraft.dt_s``)."""
     n, dt = aircraft.n, aircraft.dt_s
+    reference = on_step(reference, dt)
     every = max(1, round(config.sample_dt_s / dt))
     controller.reset(aircraft)
     rows: list[list[FloatArray]] = [[] for _ in range(n)]

@@ -11,6 +11,11 @@ its 50 ms period) and the NDI expert's are mixed, ``u = lambda pi* + (1 - lambda
 Every visited sample is labelled with the expert's command and aggregated with its lambda; the learner is
 retrained on the aggregate (warm start) unless ``e_pqr`` (the paper's mean of (dP + dQ + dR) / 3) is already
 below ``epsilon_pqr``.
+
+The baseline, plain DAgger (Ross et al. 2011), runs through the same functions with ``method="dagger"``: no
+gain search, and at every step the expert flies with probability ``beta_k = dagger_beta ** (k - 1)`` (the
+first iteration all expert), the learner otherwise; the same trims, durations and labelling, so both methods
+spend the same expert-label budget up to early terminations (counted in ``aggregate_samples``).
 """
 
 from __future__ import annotations
@@ -67,7 +72,26 @@ class CDaggerConfig:
     """Fine-tuning rate of the warm-started learner (lower than BC's: the BC rate undid the warm start)."""
     stable: StableSet = field(default_factory=StableSet)
     dagger_beta: float = 0.5
-    """Plain DAgger's fixed mixing probability (the baseline at an equal label budget)."""
+    """Plain DAgger's schedule: the expert flies with probability ``dagger_beta ** (k - 1)`` in iteration k."""
+    max_train_windows: int = 0
+    """Retraining uses at most this many windows of the aggregate, drawn afresh (seeded) each iteration, so an
+    iteration's cost stays flat as the data grow; 0: all of them."""
+    held_out: tuple[tuple[float, ...], ...] = ()
+    """Off-grid (vt ft/s, h ft) trims that no rollout trains on: the learner's envelope is also judged there."""
+    seed: int = 0
+    """Seeds DAgger's expert/learner draws."""
+
+    def validate(self, where: str) -> None:
+        from pilotcore.errors import ConfigError
+
+        for i, point in enumerate(self.held_out):
+            if len(point) != 2:
+                raise ConfigError(f"{where}.held_out[{i}]: expected [vt_fps, h_ft], got {list(point)}")
+        if not 0.0 < self.dagger_beta < 1.0:
+            raise ConfigError(f"{where}.dagger_beta: must be in (0, 1), got {self.dagger_beta!r}")
+
+
+METHODS = ("cdagger", "dagger")
 
 
 def switching(omega: FloatArray, omega_ref: FloatArray, gain: FloatArray, floor: float) -> FloatArray:
@@ -77,13 +101,18 @@ def switching(omega: FloatArray, omega_ref: FloatArray, gain: FloatArray, floor:
 
 
 class MixedController:
-    """``lambda pi* + (1 - lambda) pi_NDI`` for a batch whose rows may have different gains."""
+    """``lambda pi* + (1 - lambda) pi_NDI`` for a batch whose rows may have different gains.
+
+    ``expert_probability`` None: lambda from the confidence rule (C-DAgger); a number beta: lambda = 0 with
+    probability beta at each step, drawn from ``seed`` (plain DAgger)."""
 
     def __init__(self, learner: Any, ndi_config: Any, gains: FloatArray, config: CDaggerConfig,
-                 period_s: float) -> None:
+                 period_s: float, expert_probability: float | None = None, seed: int = 0) -> None:
         self.learner = WindowPolicyController(learner, period_s)
         self.expert = NDIPolicy(ndi_config)
         self.gains, self.config = gains, config
+        self.expert_probability, self.seed = expert_probability, seed
+        self.rng = np.random.default_rng(seed)
         self.label_log: list[FloatArray] = []
         self.violated = np.zeros(0, dtype=bool)
 
@@ -91,6 +120,7 @@ class MixedController:
         self.learner.reset(aircraft)
         self.expert.reset(aircraft)
         self.violated = np.zeros(aircraft.n, dtype=bool)
+        self.rng = np.random.default_rng(self.seed)
         self.label_log = []
 
     def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
@@ -98,8 +128,11 @@ class MixedController:
         learner, _ = self.learner(aircraft, omega_ref, omega_dot_ref, throttle_ref, dt_s)
         expert, _ = self.expert(aircraft, omega_ref, omega_dot_ref, throttle_ref, dt_s)
         obs = aircraft.observation()
-        lam = switching(obs[:, [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]], omega_ref, self.gains,
-                        self.config.rate_floor_rps)
+        if self.expert_probability is None:
+            lam = switching(obs[:, [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]], omega_ref, self.gains,
+                            self.config.rate_floor_rps)
+        else:
+            lam = (self.rng.random(aircraft.n) >= self.expert_probability).astype(np.float64)
         self.violated |= self.config.stable.violated(obs)
         self.label_log.append(expert.copy())
         return lam[:, None] * learner + (1.0 - lam[:, None]) * expert, lam
@@ -139,8 +172,10 @@ def choose_gain(candidates: tuple[float, ...], lam_sums: FloatArray, feasible: n
 
 
 def fly_candidates(project: Any, learner: Any, reference: FloatArray, maneuver: Any,
-                   points: list[tuple[float, float]], gains: tuple[float, ...]) -> dict[str, Any]:
-    """Every gain from every trim in one batch; per gain: Lambda, feasibility, rollouts and labelled tables."""
+                   points: list[tuple[float, float]], gains: tuple[float, ...],
+                   expert_probability: float | None = None, seed: int = 0) -> dict[str, Any]:
+    """Every gain from every trim in one batch; per gain: Lambda, feasibility, rollouts and labelled tables.
+    With ``expert_probability`` (plain DAgger) the gains are ignored but for the batch layout: pass one."""
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.evaluate.rollout import fly_reference
 
@@ -149,7 +184,8 @@ def fly_candidates(project: Any, learner: Any, reference: FloatArray, maneuver: 
     per_row_gain = np.repeat(np.array(gains), n)
     aircraft = make_aircraft("source", project)
     aircraft.reset_to([p[0] for p in points] * len(gains), [p[1] for p in points] * len(gains))
-    mixed = MixedController(learner, project.ndi, per_row_gain, config, project.evaluate.sample_dt_s)
+    mixed = MixedController(learner, project.ndi, per_row_gain, config, project.evaluate.sample_dt_s,
+                            expert_probability, seed)
     ids = [f"{maneuver.id}-vt{p[0]:g}-h{p[1]:g}-cg{g:g}" for g in gains for p in points]
     rollouts = fly_reference(aircraft, mixed, reference, maneuver, project.evaluate, ids)
     every = max(1, round(project.evaluate.sample_dt_s / aircraft.dt_s))
@@ -185,65 +221,118 @@ def _input_hash(*parts: Any) -> str:
 
 def evaluate_alone(project: Any, model: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]]) -> tuple[dict[str, Any], list[Any]]:
-    """The learner alone at 750/15,000 (first point) and over ``points``: the paper's table and the envelope."""
+    """The learner alone at 750/15,000 (first point), over ``points`` (the grid) and over the held-out trims:
+    the paper's table, the envelope summary, and per point (vt, h, PQR-MSE, completed) for the envelope map."""
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.evaluate.rollout import envelope_summary, eval_record, evaluate_points
     from pilotcore.learn.bc import TorchPolicy
 
+    held_out = [(float(p[0]), float(p[1])) for p in project.cdagger.held_out]
     runs = evaluate_points(make_aircraft("source", project),
                            WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s),
-                           reference, maneuver, project.evaluate, points)
-    return {**eval_record(runs[0], maneuver.id, "source", "cdagger", ""), **envelope_summary(runs)}, runs
+                           reference, maneuver, project.evaluate, [*points, *held_out])
+    grid, off = runs[: len(points)], runs[len(points) :]
+    record = {**eval_record(grid[0], maneuver.id, "source", "cdagger", ""), **envelope_summary(grid),
+              "envelope": [[r.vt_fps, r.h_ft, r.metrics["pqr_mse"], r.completed] for r in runs]}
+    if off:
+        summary = envelope_summary(off)
+        record |= {"held_out_completion_rate": summary["completion_rate"],
+                   "held_out_pqr_mse_median": summary["pqr_mse_median"]}
+    return record, runs
 
 
 def run_iteration(project: Any, maneuver: Any, model: Any, reference: FloatArray, data: dict[str, FloatArray],
-                  k: int, points: list[tuple[float, float]]) -> dict[str, Any]:
-    """One pass of Algorithm 1: gain search, aggregation, e_pqr, retraining (in place on ``model``/``data``)."""
+                  k: int, points: list[tuple[float, float]], method: str = "cdagger") -> dict[str, Any]:
+    """One pass of Algorithm 1 (or of plain DAgger): data collection, aggregation, e_pqr, retraining (in place
+    on ``model``/``data``)."""
     import dataclasses
 
     from pilotcore.learn.bc import TorchPolicy, fit, make_windows, split_rollouts
 
     config: CDaggerConfig = project.cdagger
-    search = fly_candidates(project, TorchPolicy(model), reference, maneuver, points, config.gain_candidates)
-    candidates = search["candidates"]
-    best = choose_gain(config.gain_candidates, np.array([c["lambda_sum"] for c in candidates]),
-                       np.array([c["feasible"] for c in candidates]))
+    if method == "cdagger":
+        search = fly_candidates(project, TorchPolicy(model), reference, maneuver, points, config.gain_candidates)
+        candidates = search["candidates"]
+        best = choose_gain(config.gain_candidates, np.array([c["lambda_sum"] for c in candidates]),
+                           np.array([c["feasible"] for c in candidates]))
+    else:
+        beta = config.dagger_beta ** (k - 1)
+        candidates = fly_candidates(project, TorchPolicy(model), reference, maneuver, points, (1.0,),
+                                    expert_probability=beta, seed=config.seed + k)["candidates"]
+        candidates[0]["gain"], best = None, 0
     chosen = candidates[best]
     new = {f"{r.rollout_id}-it{k}": t for r, t in zip(chosen["rollouts"], chosen["tables"], strict=True) if len(t)}
     data.update(new)
     error = e_pqr(list(new.values()))
     record: dict[str, Any] = {
-        "iteration": k, "gain": chosen["gain"], "lambda_sum": chosen["lambda_sum"],
+        "iteration": k, "method": method, "gain": chosen["gain"], "lambda_sum": chosen["lambda_sum"],
         "lambda_fraction": chosen["lambda_sum"] / max(1, sum(len(t) for t in new.values())),
         "e_pqr_rps": error, "new_samples": int(sum(len(t) for t in new.values())),
         "aggregate_samples": int(sum(len(t) for t in data.values())),
         "search": [{"gain": c["gain"], "lambda_sum": c["lambda_sum"], "feasible": c["feasible"]} for c in candidates],
         "converged": error < config.epsilon_pqr_rps,
     }
+    if method == "dagger":
+        record["expert_probability"] = config.dagger_beta ** (k - 1)
     if not record["converged"]:
         split = split_rollouts(list(data), project.bc.seed)
         window = model.arch.window
         train = make_windows(data, split["train"], window)
         validation = make_windows(data, split["validation"], window)
+        if 0 < config.max_train_windows < len(train.inputs):
+            keep = np.sort(np.random.default_rng(config.seed + k).choice(len(train.inputs), config.max_train_windows,
+                                                                          replace=False))
+            train = type(train)(train.inputs[keep], train.targets[keep], [train.rollouts[i] for i in keep])
+            validation_keep = np.sort(np.random.default_rng(config.seed + 1000 + k).choice(
+                len(validation.inputs), min(len(validation.inputs), config.max_train_windows // 3), replace=False))
+            validation = type(validation)(validation.inputs[validation_keep], validation.targets[validation_keep],
+                                          [validation.rollouts[i] for i in validation_keep])
+            record["train_windows_used"] = len(keep)
         bc_config = dataclasses.replace(project.bc, epochs=config.epochs_per_iteration,
                                         learning_rate=config.learning_rate)
-        record["training"] = fit(model, train, validation, bc_config, label=f"cdagger {maneuver.id} it{k}")
-    return {"record": record, "new": new}
+        record["training"] = fit(model, train, validation, bc_config, label=f"{method} {maneuver.id} it{k}")
+    return {"record": record, "new": new, "rollouts": chosen["rollouts"]}
+
+
+def _write_partition(table: FloatArray, rollout_id: str, path: Any, metadata: dict[str, Any]) -> None:
+    from pilotcore.data.demos import demo_table
+    from pilotcore.data.io import write_parquet
+
+    columns = demo_table(table[:, :N_OBSERVATION_COLUMNS], rollout_id)
+    extra = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda", *LABEL_COLUMNS)
+    for j, name in enumerate(extra):
+        columns = columns.append_column(name, pa.array(table[:, N_OBSERVATION_COLUMNS + j]))
+    write_parquet(columns.select([*columns.column_names[:18], *extra, "rollout_id"]), path, metadata)
+
+
+def _read_partitions(folder: Any, rollout_ids: list[str]) -> dict[str, FloatArray]:
+    tables = {}
+    for rollout_id in rollout_ids:
+        table = pq.read_table(folder / f"{rollout_id}.parquet")
+        tables[rollout_id] = np.column_stack([table.column(c).to_numpy() for c in table.column_names
+                                              if c != "rollout_id"])
+    return tables
 
 
 def run_maneuver(project: Any, maneuver_id: str, bc_model: Any, lake: Any, references: Any, out_data: Any,
-                 out_models: Any, iterations: int | None = None) -> dict[str, Any]:
-    """All iterations for one maneuver; iterations already on disk with the same inputs are reused (resume)."""
+                 out_models: Any, iterations: int | None = None, method: str = "cdagger",
+                 out_recordings: Any = None) -> dict[str, Any]:
+    """All iterations for one maneuver; iterations already on disk with the same inputs are reused (resume).
+
+    ``out_recordings``: one Rerun file per iteration (``iter_<k>.rrd``, the rollouts that became data, lambda
+    on the timeline) under ``<out_recordings>/<maneuver>/``."""
     import json
+    import shutil
     from pathlib import Path
 
     from pilotcore import maneuvers
-    from pilotcore.data.demos import demo_table
-    from pilotcore.data.io import write_parquet
     from pilotcore.learn.bc import load_rollouts
     from pilotcore.learn.policy import load_model, save_model
     from pilotcore.learn.sweep import load_reference, reference_path
+    from pilotcore.record import write_recording
 
+    if method not in METHODS:
+        raise ValueError(f"method: unknown '{method}'; known: {', '.join(METHODS)}")
     maneuver = maneuvers.get(maneuver_id)
     model, card = load_model(Path(bc_model))
     reference = load_reference(reference_path(Path(references), project, maneuver_id))
@@ -255,39 +344,75 @@ def run_maneuver(project: Any, maneuver_id: str, bc_model: Any, lake: Any, refer
     parent = card["weights_sha256"]
     for k in range(1, (iterations or project.cdagger.iterations) + 1):
         directory = Path(out_models) / maneuver_id / f"iter_{k}"
-        key = _input_hash(parent, card.get("data_hash"), project.cdagger, project.ndi, project.evaluate,
+        key = _input_hash(method, parent, card.get("data_hash"), project.cdagger, project.ndi, project.evaluate,
                           project.bc, k, sorted(data))
         saved = directory / "card.json"
-        if saved.exists() and json.loads(saved.read_text()).get("input_hash") == key:
-            model, it_card = load_model(directory)  # resume: this iteration already ran with these inputs
-            new_tables = {}
-            for path in sorted((Path(out_data) / f"iter={k}" / f"maneuver={maneuver_id}").glob("*.parquet")):
-                table = pq.read_table(path)
-                new_tables[path.stem] = np.column_stack([table.column(c).to_numpy() for c in table.column_names
-                                                         if c != "rollout_id"])
-            data.update(new_tables)
+        partition = Path(out_data) / f"iter={k}" / f"maneuver={maneuver_id}"
+        done = json.loads(saved.read_text()) if saved.exists() else {}
+        written = done.get("iteration", {}).get("rollouts")
+        if (done.get("input_hash") == key and written is not None
+                and all((partition / f"{r}.parquet").exists() for r in written)):
+            # Resume: this iteration already ran with these inputs; take exactly the files it wrote.
+            model, it_card = load_model(directory)
+            data.update(_read_partitions(partition, written))
             record = it_card["iteration"]
         else:
-            result = run_iteration(project, maneuver, model, reference, data, k, points)
-            record = result["record"]
+            shutil.rmtree(partition, ignore_errors=True)  # a stale partition of another run must not leak in
+            result = run_iteration(project, maneuver, model, reference, data, k, points, method)
+            record = {**result["record"], "rollouts": sorted(result["new"])}
             for rollout_id, table in result["new"].items():
-                columns = demo_table(table[:, :N_OBSERVATION_COLUMNS], rollout_id)
-                extra = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda", *LABEL_COLUMNS)
-                for j, name in enumerate(extra):
-                    columns = columns.append_column(name, pa.array(table[:, N_OBSERVATION_COLUMNS + j]))
-                columns = columns.select([*columns.column_names[:18], *extra, "rollout_id"])
-                part = Path(out_data) / f"iter={k}" / f"maneuver={maneuver_id}" / f"{rollout_id}.parquet"
-                write_parquet(columns, part, {"maneuver": maneuver_id, "iteration": k, "producer": "cdagger",
-                                              "labels": "expert (NDI) commands in the label_* columns",
-                                              "gain": record["gain"]})
+                _write_partition(table, rollout_id, partition / f"{rollout_id}.parquet",
+                                 {"maneuver": maneuver_id, "iteration": k, "producer": method,
+                                  "labels": "expert (NDI) commands in the label_* columns", "gain": record["gain"]})
+            if out_recordings is not None:
+                path = Path(out_recordings) / maneuver_id / f"iter_{k}.rrd"
+                write_recording(path, f"{method}-{maneuver_id}-it{k}", [
+                    (r.rollout_id, r.table, f"{method} iteration {k}, c_g {record['gain']}, "
+                     f"{r.terminated_reason or 'flown to the end'}") for r in result["rollouts"]])
+                record["recording"] = str(path)
             metrics, _ = evaluate_alone(project, model, reference, maneuver, points)
-            record = {**record, **metrics, "policy": f"cdagger_it{k}"}
-            save_model(model, directory, {**card, "stage": "cdagger", "iteration": record, "input_hash": key,
+            record = {**record, **metrics, "recording": record.get("recording", ""), "policy": f"{method}_it{k}"}
+            save_model(model, directory, {**card, "stage": method, "iteration": record, "input_hash": key,
                                           "parent_weights_sha256": parent})
         history.append(record)
         parent = json.loads(saved.read_text())["weights_sha256"]
         if record.get("converged"):
             break
     final = Path(out_models) / maneuver_id
-    save_model(model, final, {**card, "stage": "cdagger", "iteration": history[-1], "history_len": len(history)})
+    save_model(model, final, {**card, "stage": method, "iteration": history[-1], "history_len": len(history)})
     return {"history": history}
+
+
+def write_reports(histories: dict[str, list[dict[str, Any]]], project: Any, method: str, reports: Any) -> None:
+    """Per maneuver, the envelope map of BC beside the final iteration (``<method>_<maneuver>_envelope.png``)
+    and the table of iterations (``<method>.md``), the paper's numbers beside ours."""
+    from pathlib import Path
+
+    from pilotcore.data.io import atomic_path
+    from pilotcore.evaluate import paper
+    from pilotcore.evaluate.figures import plot_envelope_comparison
+
+    reports = Path(reports)
+    held_out = [(float(p[0]), float(p[1])) for p in project.cdagger.held_out]
+    name = "C-DAgger" if method == "cdagger" else "DAgger"
+    lines = [f"# {name} on the source, learner alone at 750 ft/s / 15,000 ft (MSE rad²/s²)", "",
+             "Grid: completion over the training trims; held-out: over `cdagger.held_out`, never trained on.", ""]
+    for maneuver, history in histories.items():
+        final = history[-1]
+        plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
+                                 held_out, f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
+        lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | held-out |"
+                  " c_g | Lambda/samples | aggregate |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for h in history:
+            row = "bc" if h["iteration"] == 0 else f"it{h['iteration']}"
+            published = paper.CDAGGER.get(maneuver, {}).get(row, {}).get("pqr_mse") if method == "cdagger" else None
+            held = h.get("held_out_completion_rate")
+            lines.append(
+                f"| {row} | {h['p_mse']:.4g} | {h['q_mse']:.4g} | {h['r_mse']:.4g} | {h['pqr_mse']:.4g} | "
+                f"{published if published is not None else '—'} | {'yes' if h['completed'] else 'no'} | "
+                f"{100 * h['completion_rate']:.0f} % | {'—' if held is None else f'{100 * held:.0f} %'} | "
+                f"{h.get('gain') if h.get('gain') is not None else '—'} | "
+                f"{h.get('lambda_fraction', float('nan')):.2f} | {h.get('aggregate_samples', '—')} |")
+        lines.append("")
+    with atomic_path(reports / f"{method}.md") as tmp:
+        tmp.write_text("\n".join(lines))

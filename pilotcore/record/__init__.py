@@ -76,6 +76,22 @@ def write_recording(path: Path, stage: str, rollouts: Iterable[tuple[str, FloatA
     return path
 
 
+def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list[float]]]) -> Path:
+    """Training curves (entity -> (episode numbers, values)) on an ``episode`` sequence timeline. Atomic."""
+    import rerun as rr
+
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream(f"pilotcore-{stage}", recording_id=f"{stage}-{path.stem}")
+        rec.save(str(tmp))
+        for entity, (episodes, values) in curves.items():
+            if len(episodes):
+                rec.send_columns(f"training/{entity}", indexes=[rr.TimeColumn("episode", sequence=episodes)],
+                                 columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        rec.flush()
+        rec.disconnect()
+    return path
+
+
 def read_entity_rows(path: Path) -> dict[str, int]:
     """Rows per entity path of a recording (for tests and `pilot view --summary`)."""
     import rerun.chunk as rc

@@ -1,0 +1,187 @@
+"""The residual-RL environment: a maneuver's P/Q/R reference flown by a frozen base policy plus a residual.
+
+Registered as ``pilotcore/ManeuverTracking-v0`` (see :func:`register`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+
+from pilotcore.aircraft.envelope import departure_reason
+from pilotcore.data.schema import ObsIndex
+from pilotcore.evaluate.rollout import WindowPolicyController, on_step
+
+FloatArray = npt.NDArray[np.float64]
+ENV_ID = "pilotcore/ManeuverTracking-v0"
+COMMAND_LOW = np.array([0.0, -1.0, -1.0, -1.0])
+COMMAND_HIGH = np.ones(4)
+
+STATE_LIMITS: tuple[tuple[int, float, float], ...] = (
+    (ObsIndex.VT_FPS, 150.0, 1200.0), (ObsIndex.ALPHA_RAD, -0.5, 0.8), (ObsIndex.BETA_RAD, -0.35, 0.35),
+    (ObsIndex.PHI_RAD, -np.pi, np.pi), (ObsIndex.THETA_RAD, -np.pi / 2, np.pi / 2),
+    (ObsIndex.P_RPS, -4.0, 4.0), (ObsIndex.Q_RPS, -2.0, 2.0), (ObsIndex.R_RPS, -1.0, 1.0),
+    (ObsIndex.H_FT, 0.0, 40000.0), (ObsIndex.NZ_G, -4.0, 9.0),
+)
+"""(column, low, high) of the aircraft states the agent sees, mapped linearly onto (-1, 1) and clipped."""
+RATE_LIMITS = np.array([4.0, 2.0, 1.0])
+N_OBSERVATIONS = len(STATE_LIMITS) + 3 + 3 + 4 + 1
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The environment's settings (``params.yaml: adapt``)."""
+
+    c_rl: float = 0.1
+    """Authority of the residual: applied = base + c_rl * action."""
+    pqr_deviation_limit_rps: float = 1.0
+    """Terminated when any of |dP|, |dQ|, |dR| exceeds this."""
+    period_s: float = 0.05
+    """The agent (and the base policy) act every ``period_s``; the command is held in between."""
+
+
+def observation_vector(obs: FloatArray, omega_ref: FloatArray, base_command: FloatArray,
+                       progress: float) -> npt.NDArray[np.float32]:
+    """The agent's (N_OBSERVATIONS,) input in [-1, 1]: scaled states, reference rates, rate errors, the base
+    policy's command, and the fraction of the reference flown (what the residual needs to correct the base)."""
+    states = [2.0 * (obs[c] - lo) / (hi - lo) - 1.0 for c, lo, hi in STATE_LIMITS]
+    rates = obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]]
+    vector = np.concatenate([states, omega_ref / RATE_LIMITS, (omega_ref - rates) / RATE_LIMITS,
+                             _command_scaled(base_command),
+                             [2.0 * progress - 1.0]])
+    return np.asarray(np.clip(vector, -1.0, 1.0), dtype=np.float32)
+
+
+def _command_scaled(command: FloatArray) -> FloatArray:
+    out = np.array(command, dtype=np.float64)
+    out[0] = 2.0 * out[0] - 1.0  # throttle [0, 1] -> [-1, 1]; surfaces are already in [-1, 1]
+    return out
+
+
+class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
+    """
+    ## Description
+
+    One maneuver's body-rate reference (P, Q, R from a pilot demonstration) flown on an aircraft by a frozen
+    base policy (the transferred pilot model) whose command is corrected by a residual: the applied command is
+    ``A = clip(A_base + c_rl * a)``, as in the paper's A_TL+RL = A_TL + C_RL A_RL. The aircraft is any backend of
+    :class:`pilotcore.aircraft.interface.Aircraft` (JSBSim target, updated target, the source F-16). Without a
+    base policy (``base_policy=None``) the base command is the trim command held, which is TD3 from scratch.
+
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``: the residual on the normalised throttle, elevator, aileron and rudder
+    commands, scaled by ``c_rl``; the sum is clipped to throttle [0, 1] and surfaces [-1, 1].
+
+    ## Observation Space
+
+    ``Box(-1, 1, (23,), float32)``: ten aircraft states (vt, alpha, beta, phi, theta, p, q, r, h, nz) mapped
+    linearly from :data:`STATE_LIMITS` onto (-1, 1); the reference P, Q, R and the errors P_ref - P, ... divided
+    by (4, 2, 1) rad/s; the base policy's command (throttle mapped onto [-1, 1]); the fraction of the reference
+    flown, mapped onto [-1, 1]. Everything is clipped to [-1, 1].
+
+    ## Rewards
+
+    ``R_t = dt - dt (|dP| + |dQ| + |dR|)`` with ``dt`` the agent's period (0.05 s) and the errors in rad/s after
+    the step; ``info`` carries ``dp``, ``dq``, ``dr``, ``base_command``, ``residual`` and ``command``.
+
+    ## Starting State
+
+    The aircraft trimmed wings-level at one of ``trims`` (chosen with the environment's ``np_random``, so the
+    same seed gives the same episode; JSBSim and the source model are deterministic).
+
+    ## Episode End
+
+    ``terminated``: any P/Q/R deviation exceeds ``pqr_deviation_limit_rps``, or the aircraft departs
+    controlled flight (:func:`pilotcore.aircraft.envelope.departure_reason`, given in ``info["reason"]``).
+    ``truncated``: the end of the reference.
+
+    ## Arguments
+
+    ``make_aircraft`` (a callable returning a fresh aircraft), ``reference`` (rows t, P, Q, R, throttle,
+    P_dot, Q_dot, R_dot), ``trims`` (list of (vt ft/s, h ft)), ``base_policy`` (a window policy as used by
+    :class:`WindowPolicyController`, or None), ``config`` (:class:`EnvConfig`).
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium declares it as an instance attribute)
+
+    def __init__(self, make_aircraft: Callable[[], Any], reference: FloatArray, trims: list[tuple[float, float]],
+                 base_policy: Any = None, config: EnvConfig | None = None) -> None:
+        super().__init__()
+        if not trims:
+            raise ValueError("trims: at least one (vt_fps, h_ft) start point is needed")
+        self.config = config or EnvConfig()
+        self.aircraft = make_aircraft()
+        self.reference = on_step(np.asarray(reference, dtype=np.float64), self.aircraft.dt_s)
+        self.every = max(1, round(self.config.period_s / self.aircraft.dt_s))
+        self.dt = self.every * self.aircraft.dt_s
+        self.n_steps = (len(self.reference) - 1) // self.every
+        self.trims = [(float(v), float(h)) for v, h in trims]
+        self.base = WindowPolicyController(base_policy, self.config.period_s) if base_policy is not None else None
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = spaces.Box(-1.0, 1.0, (N_OBSERVATIONS,), np.float32)
+        self.k = 0
+        self.base_command = np.zeros(4)
+        self.trim = self.trims[0]
+
+    def _row(self) -> FloatArray:
+        return np.asarray(self.reference[min(self.k * self.every, len(self.reference) - 1)])
+
+    def _base_command(self) -> FloatArray:
+        row = self._row()
+        if self.base is None:
+            return np.asarray(self.aircraft.trim_commands[0], dtype=np.float64)
+        command, _ = self.base(self.aircraft, row[None, 1:4], row[None, 5:8], np.array([row[4]]), self.dt)
+        return np.asarray(command[0], dtype=np.float64)
+
+    def _observe(self) -> npt.NDArray[np.float32]:
+        obs = self.aircraft.observation()[0]
+        return observation_vector(obs, self._row()[1:4], self.base_command, self.k / max(1, self.n_steps))
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        self.trim = self.trims[int(self.np_random.integers(len(self.trims)))]
+        self.aircraft.reset_to([self.trim[0]], [self.trim[1]])
+        if self.base is not None:
+            self.base.reset(self.aircraft)
+        self.k = 0
+        self.base_command = self._base_command()
+        return self._observe(), {"trim": self.trim}
+
+    def step(self, action: npt.ArrayLike) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        residual = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
+        command = np.clip(self.base_command + self.config.c_rl * residual, COMMAND_LOW, COMMAND_HIGH)
+        self.aircraft.step(command[None, :], self.every)
+        self.k += 1
+        obs = self.aircraft.observation()[0]
+        ref = self._row()
+        errors = np.abs(obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - ref[1:4])
+        reason = departure_reason(obs)
+        if not reason and not np.all(np.isfinite(errors)):
+            reason = "non-finite P/Q/R"
+        if not reason and errors.max() > self.config.pqr_deviation_limit_rps:
+            reason = f"P/Q/R deviation {errors.max():.2f} rad/s > {self.config.pqr_deviation_limit_rps:g}"
+        terminated = bool(reason)
+        truncated = not terminated and self.k >= self.n_steps
+        reward = float(self.dt - self.dt * np.sum(np.nan_to_num(errors, nan=10.0)))
+        info = {"dp": float(errors[0]), "dq": float(errors[1]), "dr": float(errors[2]), "reason": reason,
+                "base_command": self.base_command.copy(), "residual": residual, "command": command,
+                "t_s": float(obs[ObsIndex.T_S])}
+        if not (terminated or truncated):
+            self.base_command = self._base_command()
+        return self._observe() if np.all(np.isfinite(obs)) else np.zeros(N_OBSERVATIONS, np.float32), \
+            reward, terminated, truncated, info
+
+
+def register() -> None:
+    """Register :data:`ENV_ID` with gymnasium (idempotent); ``gym.make(ENV_ID, make_aircraft=..., ...)``."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="pilotcore.learn.env:ManeuverTrackingEnv")
+

@@ -1,0 +1,152 @@
+"""The paper-style results, generated from ``metrics/*.json`` (never typed by hand).
+
+:func:`results_markdown` renders the tables; :func:`update_readme` replaces the block between
+``<!-- results:start -->`` and ``<!-- results:end -->`` in the README with them.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pilotcore.errors import PilotcoreError
+from pilotcore.evaluate import paper
+
+START, END = "<!-- results:start -->", "<!-- results:end -->"
+
+
+def _load(metrics: Path, name: str) -> dict[str, Any]:
+    path = metrics / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _f(value: Any, digits: int = 4) -> str:
+    return f"{value:.{digits}g}" if isinstance(value, int | float) else "—"
+
+
+def _pct(value: Any) -> str:
+    return f"{100 * value:.0f} %" if isinstance(value, int | float) else "—"
+
+
+def _yes(value: Any) -> str:
+    return "yes" if value else "no"
+
+
+def cdagger_table(cd: dict[str, Any]) -> list[str]:
+    lines = ["### C-DAgger on the source (learner alone at 750 ft/s / 15,000 ft; MSE rad²/s²)", "",
+             "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | grid completion | held-out completion |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for maneuver, rows in cd.items():
+        names = list(rows)
+        shown = [n for n in names if n in ("bc", "it1", "it2")] + ([names[-1]] if names[-1] not in
+                                                                     ("bc", "it1", "it2") else [])
+        for name in shown:
+            row = rows[name]
+            published = paper.CDAGGER.get(maneuver, {}).get(name, {}).get("pqr_mse")
+            lines.append(f"| {maneuver} | {name} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | {_f(row['r_mse'])} | "
+                         f"{_f(row['pqr_mse'])} | {_f(published)} | {_yes(row['completed'])} | "
+                         f"{_pct(row.get('completion_rate'))} | {_pct(row.get('held_out_completion_rate'))} |")
+    return [*lines, ""]
+
+
+def dagger_comparison(cd: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
+    lines = ["### C-DAgger vs plain DAgger (same trims, iterations and labelling; final iteration)", "",
+             "| maneuver | method | iterations | expert labels (aggregate samples) | PQR at 750/15,000 | completes | "
+             "grid completion | held-out completion |", "|---|---|---|---|---|---|---|---|"]
+    for maneuver in cd:
+        for method, rows in (("C-DAgger", cd.get(maneuver)), ("DAgger", dagger.get(maneuver))):
+            if not rows:
+                continue
+            name = list(rows)[-1]
+            row = rows[name]
+            lines.append(f"| {maneuver} | {method} | {row.get('iteration', 0)} | {row.get('aggregate_samples', '—')} "
+                         f"| {_f(row['pqr_mse'])} | {_yes(row['completed'])} | {_pct(row.get('completion_rate'))} | "
+                         f"{_pct(row.get('held_out_completion_rate'))} |")
+    return [*lines, ""]
+
+
+def tl_table(tl: dict[str, Any]) -> list[str]:
+    lines = ["### Transfer learning to the target from one demo (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
+             "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for maneuver, rows in tl.items():
+        for name in ("zero_shot", "scratch", "tl"):
+            row = rows.get(name)
+            if row:
+                published = paper.TRANSFER[maneuver]["pqr_mse"] if name == "tl" else None
+                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | "
+                             f"{_f(row['r_mse'])} | {_f(row['pqr_mse'])} | {_f(published)} | "
+                             f"{_yes(row['completed'])} |")
+    lines += ["", "TL on heavier targets (weight added as a fraction of the gross weight, inertias alike; +20 % is "
+              "the updated target):", "", "| maneuver | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
+              "|---|" + "---|" * 5]
+    for maneuver, rows in tl.items():
+        sweep = rows.get("weight_sweep", {})
+        cells = [f"{_f(sweep[f'{w}pct']['pqr_mse'], 3)} {'✓' if sweep[f'{w}pct']['completed'] else '✗'}"
+                 if f"{w}pct" in sweep else "—" for w in (0, 10, 20, 30, 40)]
+        lines.append(f"| {maneuver} | " + " | ".join(cells) + " |")
+    lines += ["", "| maneuver | fine-tune s | epochs | trainable / total parameters | from scratch s |",
+              "|---|---|---|---|---|"]
+    for maneuver, rows in tl.items():
+        s = rows.get("summary", {})
+        counts = s.get("counts", {})
+        lines.append(f"| {maneuver} | {_f(s.get('fine_tune_seconds'), 3)} | {s.get('fine_tune_epochs', '—')} | "
+                     f"{counts.get('trainable', 0):,} / {counts.get('total', 0):,} | "
+                     f"{_f(s.get('scratch_seconds'), 3)} |")
+    return [*lines, ""]
+
+
+def adapt_table(ad: dict[str, Any]) -> list[str]:
+    lines = ["### Residual TD3 on the updated target (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
+             "| maneuver | policy | aircraft | PQR | completes | outcome |", "|---|---|---|---|---|---|"]
+    for maneuver, rows in ad.items():
+        for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
+            row = rows.get(name)
+            if row:
+                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['pqr_mse'])} | "
+                             f"{_yes(row['completed'])} | {row.get('terminated_reason') or ''} |")
+    lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s |", "|---|---|---|---|"]
+    for maneuver, rows in ad.items():
+        lines.append(f"| {maneuver} | {_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} "
+                     f"| {_f(rows.get('steps_per_s'), 3)} |")
+    lines += ["", "Weight sweep (fraction of the target's gross weight added; inertias scaled alike):", "",
+              "| maneuver | policy | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
+              "|---|---|" + "---|" * 5]
+    for maneuver, rows in ad.items():
+        sweep = rows.get("weight_sweep", {})
+        for policy in ("tl", "tl_td3"):
+            cells = []
+            for w in (0, 10, 20, 30, 40):
+                cell = sweep.get(f"{policy}_{w}pct")
+                cells.append(f"{_f(cell['pqr_mse'], 3)} {'✓' if cell['completed'] else '✗'}" if cell else "—")
+            lines.append(f"| {maneuver} | {policy} | " + " | ".join(cells) + " |")
+    return [*lines, "", "✓ completed, ✗ not.", ""]
+
+
+def results_markdown(metrics: Path) -> str:
+    """All result tables from the metrics folder (sections for missing metrics files are left out)."""
+    cd, dagger, tl, ad = (_load(metrics, n) for n in ("cdagger", "dagger", "tl", "adapt"))
+    lines = [f"_Generated by `pilot report` from `{metrics}/*.json`; do not edit by hand._", ""]
+    if cd:
+        lines += cdagger_table(cd)
+    if cd and dagger:
+        lines += dagger_comparison(cd, dagger)
+    if tl:
+        lines += tl_table(tl)
+    if ad:
+        lines += adapt_table(ad)
+    return "\n".join(lines)
+
+
+def update_readme(readme: Path, markdown: str) -> None:
+    """Replace the generated results block of ``readme`` (atomically); a README without the markers is refused."""
+    from pilotcore.data.io import atomic_path
+
+    text = readme.read_text()
+    if START not in text or END not in text:
+        raise PilotcoreError(f"{readme}: no '{START}' ... '{END}' block to fill")
+    head, rest = text.split(START, 1)
+    _, tail = rest.split(END, 1)
+    with atomic_path(readme) as tmp:
+        tmp.write_text(f"{head}{START}\n{markdown}\n{END}{tail}")
