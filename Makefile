@@ -10,7 +10,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install pipeline test lint bench clean
+.PHONY: install pipeline pipeline-paper serve test lint bench clean
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
@@ -21,9 +21,20 @@ $(STAMP): pyproject.toml requirements.lock
 
 install: $(STAMP)
 
+# One local Prefect server (127.0.0.1) for the whole run unless PREFECT_API_URL points at one.
 pipeline: install
 	dvc pull --quiet datasets.dvc
-	dvc repro
+	infra/with-prefect-server dvc repro
+
+# The paper profile (params-paper.yaml over params.yaml; see README).
+pipeline-paper: install
+	dvc pull --quiet datasets.dvc
+	cp params.yaml .params-quick.yaml && cp params-paper.yaml params.yaml && \
+	  (infra/with-prefect-server dvc repro; rc=$$?; cp .params-quick.yaml params.yaml; exit $$rc)
+
+# Serve the deployments (retrain-scheduled, watch, readapt-on-change) against the server of PREFECT_API_URL.
+serve: install
+	pilot serve
 
 test: install
 	dvc pull --quiet datasets.dvc

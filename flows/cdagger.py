@@ -17,7 +17,7 @@ from pilotcore.config import load_params
 from pilotcore.data.io import write_json
 from pilotcore.learn import cdagger
 
-_NOT_METRICS = ("search", "training", "completion_reasons", "envelope")
+_NOT_METRICS = ("search", "training", "completion_reasons", "envelope", "rollouts")
 
 
 @task(retries=1)
@@ -40,10 +40,10 @@ def cdagger_flow(params: Path, bc_models: Path, lake: Path, references: Path, da
     project = load_params(params)
     results = {m: run_maneuver(params, m, bc_models, lake, references, data, models, method, recordings)
                for m in project.sweep.maneuvers}
-    summary = {m: {f"it{h['iteration']}" if h["iteration"] else "bc": {
-        k: v for k, v in h.items() if k not in _NOT_METRICS}
-        for h in r["history"]} for m, r in results.items()}
+    summary = {m: {**{f"it{h['iteration']}" if h["iteration"] else "bc": {
+        k: v for k, v in h.items() if k not in _NOT_METRICS} for h in r["history"]},
+        "final": {k: v for k, v in r["final"].items() if k not in _NOT_METRICS}} for m, r in results.items()}
     write_json(summary, metrics)
     if reports is not None:
-        cdagger.write_reports({m: r["history"] for m, r in results.items()}, project, method, reports)
+        cdagger.write_reports(results, project, method, reports)
     return summary

@@ -481,6 +481,32 @@ def eval_command(
     typer.echo(f"recording: {path}")
 
 
+@bench_app.command("tl")
+@_friendly_errors
+def bench_tl_command(
+    source_model: Annotated[Path, typer.Option("--source-model", help="A source policy directory.")]
+    = Path("models/cdagger/chandelle"),
+    demo: Annotated[Path, typer.Option("--demo", help="The target demonstration.")]
+    = Path("datasets/demos/chandelle_vt750_h15000.parquet"),
+    epochs: Annotated[int, typer.Option("--epochs", help="Epochs timed per variant.")] = 100,
+    as_json: JsonOption = False,
+) -> None:
+    """Transfer-learning fine-tuning: cached frozen layers vs the plain forward pass, in this process."""
+    from pilotcore.learn.transfer import bench
+
+    if epochs < 1:
+        raise PilotcoreError(f"--epochs: must be >= 1, got {epochs}")
+    rows = bench(source_model, demo, epochs)
+    if as_json:
+        _print_json(rows)
+        return
+    for name in ("plain", "cached"):
+        r = rows[name]
+        typer.echo(f"{name:>7}: {r['epochs_per_s']:8.1f} epochs/s   2,000 epochs in {r['paper_2000_epochs_s']:7.1f} s")
+    typer.echo(f"speedup cached vs plain: {rows['speedup_cached_vs_plain']:.1f}x   "
+               f"peak RSS {rows['peak_rss_mb']:.0f} MB")
+
+
 @bench_app.command("sweep")
 @_friendly_errors
 def bench_sweep_command(
@@ -685,6 +711,52 @@ def adapt_command(
         cells = ", ".join(f"{name} {rows[name]['pqr_mse']:.4f}{'' if rows[name]['completed'] else ' (not completed)'}"
                           for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"))
         typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+
+
+@app.command("serve")
+@_friendly_errors
+def serve_command(
+    repo: Annotated[Path, typer.Option("--repo", help="The project to retrain and re-adapt.")] = Path("."),
+) -> None:
+    """Serve the deployments retrain-scheduled, watch and readapt-on-change (needs PREFECT_API_URL)."""
+    import os
+
+    if not os.environ.get("PREFECT_API_URL"):
+        raise PilotcoreError("PREFECT_API_URL: not set; start a server (prefect server start --host 127.0.0.1) "
+                             "and point PREFECT_API_URL at it, or use infra/with-prefect-server pilot serve")
+    from flows.deploy import main as serve_deployments
+
+    serve_deployments(str(repo.resolve()))
+
+
+@app.command("view")
+@_friendly_errors
+def view_command(
+    recordings: Annotated[list[Path], typer.Argument(help="Rerun files (.rrd) or folders of them.")],
+    web: Annotated[bool, typer.Option("--web", help="The bundled web viewer on 127.0.0.1.")] = False,
+    port: Annotated[int, typer.Option("--port", help="Web viewer port.")] = 9090,
+    blueprint_out: Annotated[Path | None, typer.Option(
+        "--blueprint-out", help="Only write the layout (.rbl) here; do not open a viewer.")] = None,
+) -> None:
+    """Open recordings in the Rerun viewer with the review layout (3D path, P/Q/R vs reference, controls, lambda)."""
+    from flows import view
+
+    files: list[Path] = []
+    for path in recordings:
+        if path.is_dir():
+            files += sorted(path.rglob("*.rrd"))
+        elif path.suffix == ".rrd" and path.is_file():
+            files.append(path)
+        else:
+            raise PilotcoreError(f"{path}: not a .rrd file or a folder (run the stage that records it first)")
+    if not files:
+        raise PilotcoreError(f"{', '.join(map(str, recordings))}: no .rrd files found")
+    layout = blueprint_out or Path(".prefect") / "pilot-view.rbl"
+    view.save_blueprint(layout, files)
+    if blueprint_out is not None:
+        typer.echo(f"wrote {layout} for {len(files)} recording(s)")
+        return
+    raise typer.Exit(code=view.open_viewer(files, layout, web, port))
 
 
 @app.command("report")

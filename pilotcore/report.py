@@ -38,28 +38,27 @@ def cdagger_table(cd: dict[str, Any]) -> list[str]:
              "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | grid completion | held-out completion |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in cd.items():
-        names = list(rows)
-        shown = [n for n in names if n in ("bc", "it1", "it2")] + ([names[-1]] if names[-1] not in
-                                                                     ("bc", "it1", "it2") else [])
-        for name in shown:
+        last = [n for n in rows if n.startswith("it")][-1]
+        shown = [n for n in ("bc", "it1", "it2", last, "final") if n in rows]
+        for name in dict.fromkeys(shown):
             row = rows[name]
+            label = f"final (it{row['iteration']})" if name == "final" else name
             published = paper.CDAGGER.get(maneuver, {}).get(name, {}).get("pqr_mse")
-            lines.append(f"| {maneuver} | {name} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | {_f(row['r_mse'])} | "
+            lines.append(f"| {maneuver} | {label} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | {_f(row['r_mse'])} | "
                          f"{_f(row['pqr_mse'])} | {_f(published)} | {_yes(row['completed'])} | "
                          f"{_pct(row.get('completion_rate'))} | {_pct(row.get('held_out_completion_rate'))} |")
     return [*lines, ""]
 
 
 def dagger_comparison(cd: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
-    lines = ["### C-DAgger vs plain DAgger (same trims, iterations and labelling; final iteration)", "",
-             "| maneuver | method | iterations | expert labels (aggregate samples) | PQR at 750/15,000 | completes | "
-             "grid completion | held-out completion |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["### C-DAgger vs plain DAgger (same trims, iterations and labelling; the selected iteration)", "",
+             "| maneuver | method | selected iteration | expert labels (aggregate samples) | PQR at 750/15,000 | "
+             "completes | grid completion | held-out completion |", "|---|---|---|---|---|---|---|---|"]
     for maneuver in cd:
         for method, rows in (("C-DAgger", cd.get(maneuver)), ("DAgger", dagger.get(maneuver))):
             if not rows:
                 continue
-            name = list(rows)[-1]
-            row = rows[name]
+            row = rows.get("final") or rows[list(rows)[-1]]
             lines.append(f"| {maneuver} | {method} | {row.get('iteration', 0)} | {row.get('aggregate_samples', '—')} "
                          f"| {_f(row['pqr_mse'])} | {_yes(row['completed'])} | {_pct(row.get('completion_rate'))} | "
                          f"{_pct(row.get('held_out_completion_rate'))} |")

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +15,31 @@ os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 
 REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def run_cmd(cmd: list[str], cwd: Path) -> str:
+    """Run a command with the venv's bin (dvc, pilot) first on PATH; assert it succeeds; its stdout."""
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, f"{cmd}: {done.stdout}\n{done.stderr}"
+    return done.stdout
+
+
+def project_copy(repo_root: Path, tmp_path: Path) -> Path:
+    """The repo's tracked and unignored files in a fresh git repository (repo-local identity)."""
+    work = tmp_path / "project"
+    files = run_cmd(["git", "ls-files", "--cached", "--others", "--exclude-standard"], repo_root).split()
+    for name in files:
+        if (repo_root / name).is_file():
+            (work / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(repo_root / name, work / name)
+    run_cmd(["git", "init", "-q"], work)
+    run_cmd(["git", "config", "user.email", "ci@pilotcore.local"], work)
+    run_cmd(["git", "config", "user.name", "pilotcore ci"], work)
+    run_cmd(["git", "add", "-A"], work)
+    run_cmd(["git", "commit", "-qm", "copy"], work)
+    return work
 
 
 @pytest.fixture(scope="session")

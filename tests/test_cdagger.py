@@ -193,8 +193,12 @@ def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, 
         pq.read_table(path)  # no partial Parquet under a final name
     finished = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
-    a, _ = load_model(root / "models" / "chandelle")
-    b, _ = load_model(tmp_path / "models" / "chandelle")
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-        assert torch.equal(x, y), name
+    for k in (1, 2):  # every iteration's model (the flow then hands on its selected one)
+        a, _ = load_model(root / "models" / "chandelle" / f"iter_{k}")
+        b, _ = load_model(tmp_path / "models" / "chandelle" / f"iter_{k}")
+        for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+            assert torch.equal(x, y), f"iteration {k}: {name}"
     assert _files(root / "data") == _files(tmp_path / "data")
+    metrics = json.loads((tmp_path / "metrics.json").read_text())["chandelle"]
+    _, final_card = load_model(tmp_path / "models" / "chandelle")
+    assert final_card["selected_iteration"] == metrics["final"]["iteration"]

@@ -378,14 +378,25 @@ def run_maneuver(project: Any, maneuver_id: str, bc_model: Any, lake: Any, refer
         parent = json.loads(saved.read_text())["weights_sha256"]
         if record.get("converged"):
             break
-    final = Path(out_models) / maneuver_id
-    save_model(model, final, {**card, "stage": method, "iteration": history[-1], "history_len": len(history)})
-    return {"history": history}
+    final = select_final(history)
+    model, final_card = load_model(Path(out_models) / maneuver_id / f"iter_{final['iteration']}")
+    save_model(model, Path(out_models) / maneuver_id,
+               {**final_card, "history_len": len(history), "selected_iteration": final["iteration"],
+                "selection": "best grid completion, then lowest PQR-MSE at 750/15,000"})
+    return {"history": history, "final": final}
 
 
-def write_reports(histories: dict[str, list[dict[str, Any]]], project: Any, method: str, reports: Any) -> None:
-    """Per maneuver, the envelope map of BC beside the final iteration (``<method>_<maneuver>_envelope.png``)
-    and the table of iterations (``<method>.md``), the paper's numbers beside ours."""
+def select_final(history: list[dict[str, Any]]) -> dict[str, Any]:
+    """The iteration handed on (to transfer learning): the best completion over the training grid, then the
+    lowest PQR-MSE at 750/15,000. Only training trims decide; the held-out trims stay unseen. Algorithm 1's
+    stopping rule (e_pqr < epsilon) still decides when the iterations end."""
+    return max(history[1:] or history, key=lambda h: (h["completion_rate"], -h["pqr_mse"]))
+
+
+def write_reports(results: dict[str, dict[str, Any]], project: Any, method: str, reports: Any) -> None:
+    """Per maneuver (``results``: what :func:`run_maneuver` returned), the envelope map of BC beside the
+    selected iteration (``<method>_<maneuver>_envelope.png``) and the table of iterations (``<method>.md``),
+    the paper's numbers beside ours."""
     from pathlib import Path
 
     from pilotcore.data.io import atomic_path
@@ -397,8 +408,8 @@ def write_reports(histories: dict[str, list[dict[str, Any]]], project: Any, meth
     name = "C-DAgger" if method == "cdagger" else "DAgger"
     lines = [f"# {name} on the source, learner alone at 750 ft/s / 15,000 ft (MSE rad²/s²)", "",
              "Grid: completion over the training trims; held-out: over `cdagger.held_out`, never trained on.", ""]
-    for maneuver, history in histories.items():
-        final = history[-1]
+    for maneuver, result in results.items():
+        history, final = result["history"], result["final"]
         plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
                                  held_out, f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
         lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | held-out |"
@@ -413,6 +424,6 @@ def write_reports(histories: dict[str, list[dict[str, Any]]], project: Any, meth
                 f"{100 * h['completion_rate']:.0f} % | {'—' if held is None else f'{100 * held:.0f} %'} | "
                 f"{h.get('gain') if h.get('gain') is not None else '—'} | "
                 f"{h.get('lambda_fraction', float('nan')):.2f} | {h.get('aggregate_samples', '—')} |")
-        lines.append("")
+        lines += ["", f"Handed on: iteration {final['iteration']} (best grid completion, then lowest PQR-MSE).", ""]
     with atomic_path(reports / f"{method}.md") as tmp:
         tmp.write_text("\n".join(lines))

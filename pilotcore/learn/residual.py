@@ -4,7 +4,8 @@ stable-baselines3's TD3 with the paper's table as defaults. What differs from SB
 else: target networks are updated every ``target_update_interval`` critic updates (SB3 ties them to the
 policy delay), the actor's last layer starts at zero (the residual is exactly 0 before learning), exploration
 is an Ornstein-Uhlenbeck process whose standard deviation decays per step (MATLAB's option), and there is no
-random warm-up (``learning_starts=0``: the first transitions are the base policy's, plus noise).
+random warm-up (the first ``adapt.warmup_steps`` transitions only fill the replay buffer and are flown by the
+base policy plus the zero residual and noise).
 
 A trained residual is stored as its actor's state dict (``actor.pt``, loaded with ``weights_only=True``) and a
 card with the SHA-256 of every file and of its base policy; the SB3 zip (``td3.zip``) is kept for inspection
@@ -50,6 +51,9 @@ class AdaptConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     timesteps: int = 10000
     """Environment steps per maneuver (the agent acts every 0.05 s)."""
+    warmup_steps: int = 1000
+    """Steps that only fill the replay buffer before learning, flown by the base policy plus the (zero) residual
+    and exploration noise — never random actions."""
     learning_rate: float = 1e-3
     gamma: float = 0.99
     batch_size: int = 128
@@ -74,6 +78,8 @@ class AdaptConfig:
     def validate(self, where: str) -> None:
         from pilotcore.errors import ConfigError
 
+        if self.warmup_steps < 0:
+            raise ConfigError(f"{where}.warmup_steps: must be >= 0, got {self.warmup_steps}")
         if self.aircraft not in ("target", "updated_target", "source"):
             raise ConfigError(f"{where}.aircraft: expected target, updated_target or source, got {self.aircraft!r}")
         if not 0.0 < self.env.c_rl <= 1.0:
@@ -108,11 +114,16 @@ class DecayingOUNoise(ActionNoise):
 
 class ResidualTD3(TD3):
     """TD3 whose target networks update every ``target_update_interval`` critic updates, independently of the
-    actor's ``policy_delay``."""
+    actor's ``policy_delay``, and whose warm-up (``learning_starts``) flies the actor plus noise instead of
+    SB3's uniformly random actions (a random residual would fly the base policy off the maneuver)."""
 
     def __init__(self, *args: Any, target_update_interval: int = 4, **kwargs: Any) -> None:
         self.target_update_interval = target_update_interval
         super().__init__(*args, **kwargs)
+
+    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
+                       n_envs: int = 1) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+        return super()._sample_action(0, action_noise, n_envs)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
@@ -203,7 +214,8 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     noise = DecayingOUNoise(4, config.noise_std, config.noise_theta, config.env.period_s, config.noise_decay,
                             config.seed)
     model = ResidualTD3("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
-                        learning_starts=0, batch_size=config.batch_size, tau=config.tau, gamma=config.gamma,
+                        learning_starts=config.warmup_steps, batch_size=config.batch_size, tau=config.tau,
+                        gamma=config.gamma,
                         train_freq=1, gradient_steps=1, action_noise=noise, policy_delay=config.policy_delay,
                         target_update_interval=config.target_update_interval,
                         policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, device="cpu",
