@@ -162,7 +162,11 @@ adapt:
     pqr_deviation_limit_rps: 1.0
     period_s: 0.05
   timesteps: 10000
-  learning_rate: 0.001
+  # The first warmup_steps only fill the replay buffer, flown by TL + the zero residual + noise (no random
+  # actions); every eval_every steps one deterministic episode, the best actor is kept (step 0 = TL alone).
+  warmup_steps: 1000
+  eval_every: 2000
+  learning_rate: 0.0001
   gamma: 0.99
   batch_size: 128
   tau: 0.05
@@ -177,4 +181,5 @@ adapt:
   scratch_c_rl: 1.0
   weight_sweep: [0.0, 0.1, 0.2, 0.3, 0.4]
   seed: 0
-  threads: 2
+  # One torch thread: the nets are small, and two threads were no faster (and much slower beside another job).
+  threads: 1

@@ -442,21 +442,25 @@ def eval_command(
                                  f"'{aircraft}' is a black box")
         controller: Any = NDIPolicy(project.ndi)
     maneuver_def = maneuvers.get(maneuver)
-    reference = load_reference(reference_path(references, project, maneuver))
+    if policy != "ndi":
+        card_path = Path(policy) / "card.json"
+        trained_for = json.loads(card_path.read_text()).get("maneuver") if card_path.exists() else None
+        if trained_for not in (None, maneuver):
+            raise PilotcoreError(f"--policy: {policy} was trained for {trained_for}, not {maneuver}")
+    path_of_reference = reference_path(references, project, maneuver)
+    if not path_of_reference.exists():
+        raise PilotcoreError(f"--references: no {path_of_reference.name} in {references} (run the references stage)")
+    reference = load_reference(path_of_reference)
     if policy != "ndi" and (Path(policy) / "actor.pt").exists():
         from pilotcore.learn.adapt import residual_controller
 
-        controller, card = residual_controller(Path(policy), reference)
-        if card.get("maneuver") not in (None, maneuver):
-            raise PilotcoreError(f"--policy: {policy} was trained for {card['maneuver']}, not {maneuver}")
+        controller, _ = residual_controller(Path(policy), reference)
     elif policy != "ndi":
         from pilotcore.evaluate.rollout import WindowPolicyController
         from pilotcore.learn.bc import TorchPolicy
         from pilotcore.learn.policy import load_model
 
-        model, card = load_model(Path(policy))
-        if card.get("maneuver") not in (None, maneuver):
-            raise PilotcoreError(f"--policy: {policy} was trained for {card['maneuver']}, not {maneuver}")
+        model, _ = load_model(Path(policy))
         controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
     points = [(v, h) for h in _values(h_ft, "--h-ft") for v in _values(vt_fps, "--vt-fps")]
     plane = make_aircraft(aircraft, project)

@@ -98,13 +98,13 @@ def tl_table(tl: dict[str, Any]) -> list[str]:
 
 def adapt_table(ad: dict[str, Any]) -> list[str]:
     lines = ["### Residual TD3 on the updated target (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
-             "| maneuver | policy | aircraft | PQR | completes | outcome |", "|---|---|---|---|---|---|"]
+             "| maneuver | policy | aircraft | P | Q | R | PQR | completes |", "|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in ad.items():
         for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
             row = rows.get(name)
             if row:
-                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['pqr_mse'])} | "
-                             f"{_yes(row['completed'])} | {row.get('terminated_reason') or ''} |")
+                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | "
+                             f"{_f(row['r_mse'])} | {_f(row['pqr_mse'])} | {_yes(row['completed'])} |")
     lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s |", "|---|---|---|---|"]
     for maneuver, rows in ad.items():
         lines.append(f"| {maneuver} | {_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} "

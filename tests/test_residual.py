@@ -160,7 +160,8 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     project, out, refs, _, reference = setup
     project = dataclasses.replace(
         project, sweep=dataclasses.replace(project.sweep, maneuvers=("split_s",)),
-        adapt=dataclasses.replace(project.adapt, timesteps=200, weight_sweep=(0.0,), threads=1, net_arch=(32, 32)))
+        adapt=dataclasses.replace(project.adapt, timesteps=200, weight_sweep=(0.0,), threads=1, net_arch=(32, 32),
+                                  warmup_steps=50, eval_every=100))
     metrics = adapt.run_stage(project, out / "tl", refs, tmp_path / "models", tmp_path / "adapt.json",
                               tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots")
     rows = metrics["split_s"]
@@ -169,6 +170,10 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert set(rows["weight_sweep"]) == {"tl_0pct", "tl_td3_0pct"}
     curve = json.loads((tmp_path / "plots" / "split_s.json").read_text())["curve"]
     assert curve and {"episode", "episode_reward", "q0"} <= set(curve[0])
+    evaluations = json.loads((tmp_path / "plots" / "split_s_evaluations.json").read_text())["evaluations"]
+    assert [e["timesteps"] for e in evaluations] == [0, 100, 200, 200]  # start, every 100, end
+    best = max(evaluations, key=lambda e: e["eval_reward"])
+    assert rows["kept_actor_of_step"] == best["timesteps"]
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
     controller, card = adapt.residual_controller(directory, reference)

@@ -64,18 +64,23 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     def plane() -> Any:
         return make_aircraft(config.aircraft, project)
 
-    env = ManeuverTrackingEnv(plane, reference, [point], base, config.env)
-    model, curve, seconds = residual.train(env, config, f"adapt {maneuver_id}")
+    model, curves, seconds = residual.train(
+        lambda: ManeuverTrackingEnv(plane, reference, [point], base, config.env), config, f"adapt {maneuver_id}")
+    curve = curves["episodes"]
     card = {"stage": "adapt", "maneuver": maneuver_id, "aircraft": config.aircraft, "env_id": ENV_ID,
             "base": {"path": str(base_dir), "weights_sha256": base_card["weights_sha256"]},
             "env": dataclasses.asdict(config.env), "net_arch": list(config.net_arch),
             "params": dataclasses.asdict(config), "trim": list(point), "train_seconds": seconds,
-            "steps_per_s": config.timesteps / seconds, "episodes": len(curve)}
+            "steps_per_s": config.timesteps / seconds, "episodes": len(curve),
+            "evaluations": curves["evaluations"],
+            "kept_actor_of_step": max(curves["evaluations"], key=lambda e: e["eval_reward"])["timesteps"]}
     residual.save_residual(model, models / "adapt" / maneuver_id, card)
 
     scratch_config = residual.replace_env(config, c_rl=config.scratch_c_rl)
-    scratch_env = ManeuverTrackingEnv(plane, reference, [point], None, scratch_config.env)
-    scratch, scratch_curve, scratch_seconds = residual.train(scratch_env, scratch_config, f"td3-scratch {maneuver_id}")
+    scratch, scratch_curves, scratch_seconds = residual.train(
+        lambda: ManeuverTrackingEnv(plane, reference, [point], None, scratch_config.env), scratch_config,
+        f"td3-scratch {maneuver_id}")
+    scratch_curve = scratch_curves["episodes"]
     residual.save_residual(scratch, models / "adapt_scratch" / maneuver_id,
                            {**card, "stage": "adapt_scratch", "base": None,
                             "env": dataclasses.asdict(scratch_config.env), "train_seconds": scratch_seconds,
@@ -111,6 +116,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
             sweep.append({"weight_increase": fraction, "policy": name, "completed": run.completed,
                           "pqr_mse": run.metrics["pqr_mse"], "terminated_reason": run.terminated_reason or None})
     return {"rows": rows, "curve": curve, "scratch_curve": scratch_curve, "weight_sweep": sweep, "runs": runs,
+            "evaluations": curves["evaluations"], "kept_actor_of_step": card["kept_actor_of_step"],
             "train_seconds": seconds, "steps_per_s": config.timesteps / seconds, "scratch_seconds": scratch_seconds}
 
 
@@ -133,7 +139,9 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
         rows = result["rows"]
         lines += [f"## {maneuver}", "",
                   f"Training: {result['train_seconds']:.0f} s ({result['steps_per_s']:.0f} env steps/s), "
-                  f"{len(result['curve'])} episodes; TD3 from scratch {result['scratch_seconds']:.0f} s.", "",
+                  f"{len(result['curve'])} episodes; the actor kept is the best deterministic evaluation (every "
+                  f"{config.eval_every} steps, step 0 = TL alone): step {result['kept_actor_of_step']}. "
+                  f"TD3 from scratch {result['scratch_seconds']:.0f} s.", "",
                   "| policy | aircraft | P | Q | R | PQR | completed | outcome |", "|---|---|---|---|---|---|---|---|"]
         for row in rows.values():
             lines.append(f"| {row['policy']} | {row['aircraft']} | {row['p_mse']:.4g} | {row['q_mse']:.4g} | "
@@ -155,6 +163,7 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
                            "TL+TD3 on the updated target": runs["tl_td3"].table},
                           f"{maneuver}: TL vs TL+TD3", reports / f"{maneuver}_trajectory.png")
         write_json({"curve": result["curve"]}, plots / f"{maneuver}.json")
+        write_json({"evaluations": result["evaluations"]}, plots / f"{maneuver}_evaluations.json")
         fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
         for label, curve in (("TL+TD3", result["curve"]), ("TD3 from scratch", result["scratch_curve"])):
             if curve:
@@ -190,6 +199,7 @@ def run_stage(project: Any, tl_models: Path, references: Path, models: Path, met
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
                    "train_seconds": r["train_seconds"], "steps_per_s": r["steps_per_s"],
+                   "kept_actor_of_step": r["kept_actor_of_step"],
                    "tl_td3_vs_tl_nominal": r["rows"]["tl_td3"]["pqr_mse"] / r["rows"]["tl_nominal_target"]["pqr_mse"],
                    "weight_sweep": {f"{w['policy']}_{100 * w['weight_increase']:g}pct": {
                        "completed": w["completed"], "pqr_mse": w["pqr_mse"]} for w in r["weight_sweep"]}}

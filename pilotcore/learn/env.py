@@ -32,6 +32,8 @@ STATE_LIMITS: tuple[tuple[int, float, float], ...] = (
 """(column, low, high) of the aircraft states the agent sees, mapped linearly onto (-1, 1) and clipped."""
 RATE_LIMITS = np.array([4.0, 2.0, 1.0])
 N_OBSERVATIONS = len(STATE_LIMITS) + 3 + 3 + 4 + 1
+REWARD_ERROR_CAP_RPS = 10.0
+"""A rate error counts at most this much in the reward (a diverging simulation must not swamp the critic)."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +91,9 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
     ## Rewards
 
     ``R_t = dt - dt (|dP| + |dQ| + |dR|)`` with ``dt`` the agent's period (0.05 s) and the errors in rad/s after
-    the step; ``info`` carries ``dp``, ``dq``, ``dr``, ``base_command``, ``residual`` and ``command``.
+    the step (each capped at :data:`REWARD_ERROR_CAP_RPS`, NaN counted as the cap, so a diverging simulation
+    cannot swamp the critic); ``info`` carries ``dp``, ``dq``, ``dr``, ``base_command``, ``residual`` and
+    ``command``.
 
     ## Starting State
 
@@ -170,7 +174,8 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
             reason = f"P/Q/R deviation {errors.max():.2f} rad/s > {self.config.pqr_deviation_limit_rps:g}"
         terminated = bool(reason)
         truncated = not terminated and self.k >= self.n_steps
-        reward = float(self.dt - self.dt * np.sum(np.nan_to_num(errors, nan=10.0)))
+        reward = float(self.dt - self.dt * np.sum(np.minimum(np.nan_to_num(errors, nan=REWARD_ERROR_CAP_RPS),
+                                                             REWARD_ERROR_CAP_RPS)))
         info = {"dp": float(errors[0]), "dq": float(errors[1]), "dr": float(errors[2]), "reason": reason,
                 "base_command": self.base_command.copy(), "residual": residual, "command": command,
                 "t_s": float(obs[ObsIndex.T_S])}

@@ -51,6 +51,9 @@ class AdaptConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     timesteps: int = 10000
     """Environment steps per maneuver (the agent acts every 0.05 s)."""
+    eval_every: int = 2000
+    """Every this many steps one deterministic episode is flown on a separate copy of the environment; the
+    residual handed on is the best of these (the zero residual, i.e. the base policy alone, included)."""
     warmup_steps: int = 1000
     """Steps that only fill the replay buffer before learning, flown by the base policy plus the (zero) residual
     and exploration noise — never random actions."""
@@ -84,7 +87,8 @@ class AdaptConfig:
             raise ConfigError(f"{where}.aircraft: expected target, updated_target or source, got {self.aircraft!r}")
         if not 0.0 < self.env.c_rl <= 1.0:
             raise ConfigError(f"{where}.env.c_rl: must be in (0, 1], got {self.env.c_rl!r}")
-        for name in ("timesteps", "batch_size", "policy_delay", "target_update_interval", "buffer_size", "threads"):
+        for name in ("timesteps", "batch_size", "policy_delay", "target_update_interval", "buffer_size", "threads",
+                     "eval_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{where}.{name}: must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
@@ -172,23 +176,52 @@ def zero_last_layer(model: TD3) -> None:
 
 
 class CurveCallback(BaseCallback):
-    """Per episode: return, length, and Q0 = Q1(s0, actor(s0)) at the episode's first observation."""
+    """Per episode: return, length, and Q0 = Q1(s0, actor(s0)) at the episode's first observation; every
+    ``eval_every`` steps a deterministic episode on ``eval_env``, keeping the best actor (restored at the end)."""
 
-    def __init__(self, label: str, total: int) -> None:
+    def __init__(self, label: str, total: int, eval_env: Any = None, eval_every: int = 0) -> None:
         super().__init__()
-        self.label, self.total = label, total
+        self.label, self.total, self.eval_env, self.eval_every = label, total, eval_env, eval_every
         self.rows: list[dict[str, float]] = []
+        self.evaluations: list[dict[str, float]] = []
         self.start = time.perf_counter()
         self._first_obs: Any = None
         self._return = 0.0
         self._length = 0
+        self._best: tuple[float, Any] | None = None
+
+    def _evaluate(self) -> None:
+        if self.eval_env is None:
+            return
+        obs, _ = self.eval_env.reset(seed=0)
+        total, done, length = 0.0, False, 0
+        while not done:
+            action, _ = self.model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = self.eval_env.step(action)
+            total, length, done = total + float(reward), length + 1, terminated or truncated
+        self.evaluations.append({"timesteps": self.num_timesteps, "eval_reward": total, "eval_length": length})
+        model: Any = self.model
+        if self._best is None or total > self._best[0]:
+            self._best = (total, {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
 
     def _on_training_start(self) -> None:
         self._first_obs = self.model._last_obs.copy()  # type: ignore[union-attr]
+        self._evaluate()  # the zero residual: the base policy alone
+
+    def _on_training_end(self) -> None:
+        self._evaluate()
+        if self._best is not None:
+            model: Any = self.model
+            model.actor.load_state_dict(self._best[1])
+            best = max(self.evaluations, key=lambda e: e["eval_reward"])
+            print(f"[{self.label}] kept the actor of step {best['timesteps']} (eval reward {best['eval_reward']:.3f})",
+                  file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
         self._return += float(self.locals["rewards"][0])
         self._length += 1
+        if self.eval_every and self.num_timesteps % self.eval_every == 0:
+            self._evaluate()
         if self.locals["dones"][0]:
             with torch.no_grad():
                 obs = torch.as_tensor(self._first_obs, dtype=torch.float32)
@@ -224,15 +257,17 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     return model
 
 
-def train(env: Any, config: AdaptConfig, label: str) -> tuple[ResidualTD3, list[dict[str, float]], float]:
-    """Train on ``env`` for ``config.timesteps``; returns the model, the per-episode curve and the wall time."""
+def train(make_env: Any, config: AdaptConfig, label: str) -> tuple[ResidualTD3, dict[str, Any], float]:
+    """Train on ``make_env()`` for ``config.timesteps`` (a second ``make_env()`` for the periodic deterministic
+    evaluations); returns the model holding the best evaluated actor, the curves (``episodes``,
+    ``evaluations``) and the wall time."""
     from stable_baselines3.common.monitor import Monitor
 
-    model = make_td3(Monitor(env), config)
-    callback = CurveCallback(label, config.timesteps)
+    model = make_td3(Monitor(make_env()), config)
+    callback = CurveCallback(label, config.timesteps, make_env(), config.eval_every)
     start = time.perf_counter()
     model.learn(total_timesteps=config.timesteps, callback=callback)
-    return model, callback.rows, time.perf_counter() - start
+    return model, {"episodes": callback.rows, "evaluations": callback.evaluations}, time.perf_counter() - start
 
 
 def _sha256(path: Path) -> str:
