@@ -161,10 +161,13 @@ adapt:
     c_rl: 0.1
     pqr_deviation_limit_rps: 1.0
     period_s: 0.05
-  timesteps: 10000
+  timesteps: 12000
   # The first warmup_steps only fill the replay buffer, flown by TL + the zero residual + noise (no random
   # actions); every eval_every steps one deterministic episode, the best actor is kept (step 0 = TL alone).
   warmup_steps: 1000
+  # The critic learns alone first (the residual stays 0): without this the actor left zero within 2,000 steps
+  # and never scored better again (measured).
+  critic_only_updates: 8000
   eval_every: 2000
   learning_rate: 0.0001
   gamma: 0.99

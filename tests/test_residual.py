@@ -98,7 +98,7 @@ def test_env_terminates_on_deviation_with_a_reason(setup) -> None:  # type: igno
 
 def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
-    config = dataclasses.replace(project.adapt, threads=1, batch_size=8)
+    config = dataclasses.replace(project.adapt, threads=1, batch_size=8, critic_only_updates=0)
     td3 = residual.make_td3(_env(project, model, reference), config)
     obs = torch.rand(16, env.N_OBSERVATIONS) * 2 - 1
     with torch.no_grad():
@@ -122,6 +122,17 @@ def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(s
     assert not same(critic_target0, snapshot(td3.critic_target)) and same(actor0, snapshot(td3.actor))
     td3.train(gradient_steps=4, batch_size=8)  # update 8: the actor's first step
     assert not same(actor0, snapshot(td3.actor))
+
+    held = residual.make_td3(_env(project, model, reference), dataclasses.replace(config, critic_only_updates=8))
+    for _ in range(32):
+        held.replay_buffer.add(rng.uniform(-1, 1, (1, env.N_OBSERVATIONS)), rng.uniform(-1, 1, (1, env.N_OBSERVATIONS)),
+                               rng.uniform(-1, 1, (1, 4)), np.array([0.01]), np.array([False]), [{}])
+    held._setup_learn(10)
+    start = snapshot(held.actor)
+    held.train(gradient_steps=8, batch_size=8)  # critic only: the residual is still exactly zero
+    assert same(start, snapshot(held.actor))
+    held.train(gradient_steps=8, batch_size=8)  # update 16: the actor's first step
+    assert not same(start, snapshot(held.actor))
 
 
 def test_ou_noise_decays_per_step() -> None:

@@ -54,6 +54,8 @@ class AdaptConfig:
     eval_every: int = 2000
     """Every this many steps one deterministic episode is flown on a separate copy of the environment; the
     residual handed on is the best of these (the zero residual, i.e. the base policy alone, included)."""
+    critic_only_updates: int = 0
+    """Critic updates before the actor's first update (the actor, hence the residual, stays at zero meanwhile)."""
     warmup_steps: int = 1000
     """Steps that only fill the replay buffer before learning, flown by the base policy plus the (zero) residual
     and exploration noise — never random actions."""
@@ -121,8 +123,9 @@ class ResidualTD3(TD3):
     actor's ``policy_delay``, and whose warm-up (``learning_starts``) flies the actor plus noise instead of
     SB3's uniformly random actions (a random residual would fly the base policy off the maneuver)."""
 
-    def __init__(self, *args: Any, target_update_interval: int = 4, **kwargs: Any) -> None:
-        self.target_update_interval = target_update_interval
+    def __init__(self, *args: Any, target_update_interval: int = 4, critic_only_updates: int = 0,
+                 **kwargs: Any) -> None:
+        self.target_update_interval, self.critic_only_updates = target_update_interval, critic_only_updates
         super().__init__(*args, **kwargs)
 
     def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
@@ -149,7 +152,7 @@ class ResidualTD3(TD3):
             critic_loss.backward()  # type: ignore[no-untyped-call]
             self.critic.optimizer.step()
             critic_losses.append(float(critic_loss.detach()))
-            if self._n_updates % self.policy_delay == 0:
+            if self._n_updates > self.critic_only_updates and self._n_updates % self.policy_delay == 0:
                 actor_loss = -self.critic.q1_forward(batch.observations, self.actor(batch.observations)).mean()
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()  # type: ignore[no-untyped-call]
@@ -251,6 +254,7 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
                         gamma=config.gamma,
                         train_freq=1, gradient_steps=1, action_noise=noise, policy_delay=config.policy_delay,
                         target_update_interval=config.target_update_interval,
+                        critic_only_updates=config.critic_only_updates,
                         policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, device="cpu",
                         verbose=0)
     zero_last_layer(model)
