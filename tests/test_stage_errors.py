@@ -1,0 +1,63 @@
+"""Bad input to the learning stages: one line naming what and where, exit status 2, nothing written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from flows.cli import app
+from pilotcore.config import load_params
+from pilotcore.errors import ConfigError
+
+runner = CliRunner()
+
+
+def _refused(args: list[str], expected: str) -> None:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert expected in result.stderr and "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_tl_without_source_policies_is_refused(tmp_path: Path) -> None:
+    _refused(["tl", "--source-models", str(tmp_path / "none"), "--metrics", str(tmp_path / "tl.json"),
+              "--models", str(tmp_path / "models")], "no split_s policy in")
+    assert not (tmp_path / "tl.json").exists() and not (tmp_path / "models").exists()
+
+
+def test_adapt_without_tl_policies_is_refused(tmp_path: Path) -> None:
+    _refused(["adapt", "--tl-models", str(tmp_path / "none"), "--metrics", str(tmp_path / "adapt.json")],
+             "run the tl stage first")
+    assert not (tmp_path / "adapt.json").exists()
+
+
+def test_unknown_dagger_method_is_refused(tmp_path: Path) -> None:
+    _refused(["cdagger", "--method", "dager", "--metrics", str(tmp_path / "m.json")], "--method: unknown 'dager'")
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_report_refuses_a_missing_metrics_folder(tmp_path: Path) -> None:
+    _refused(["report", "--metrics", str(tmp_path / "nothing")], "is not a folder")
+
+
+@pytest.mark.parametrize(("section", "change", "message"), [
+    ("adapt", {"env": {"c_rl": 0.0}}, "adapt.env.c_rl: must be in (0, 1]"),
+    ("adapt", {"timestep": 10}, "did you mean 'timesteps'"),
+    ("adapt", {"aircraft": "updated"}, "adapt.aircraft: expected target, updated_target or source"),
+    ("tl", {"epochs": 0}, "tl.epochs: must be >= 1"),
+    ("tl", {"weight_sweep": [0.1, 2.0]}, "tl.weight_sweep: fractions must be in [0, 1]"),
+    ("cdagger", {"held_out": [[725.0]]}, "cdagger.held_out[0]: expected [vt_fps, h_ft]"),
+    ("cdagger", {"dagger_beta": 1.5}, "cdagger.dagger_beta: must be in (0, 1)"),
+])
+def test_learning_params_are_checked(repo_root: Path, tmp_path: Path, section: str, change: dict,  # type: ignore[type-arg]
+                                     message: str) -> None:
+    raw = yaml.safe_load((repo_root / "params.yaml").read_text())
+    for key, value in change.items():
+        raw[section][key] = {**raw[section][key], **value} if isinstance(value, dict) else value
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError) as error:
+        load_params(tmp_path / "params.yaml")
+    assert message in str(error.value)
