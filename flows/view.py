@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 
-def blueprint(title: str) -> object:
+def blueprint() -> object:
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -36,7 +36,7 @@ def save_blueprint(path: Path, recordings: list[Path]) -> Path:
     from pilotcore.data.io import atomic_path
 
     app_id = _application_id(recordings[0])
-    bp: object = blueprint(recordings[0].stem)
+    bp: object = blueprint()
     with atomic_path(path) as tmp:
         out = tmp.with_suffix(".rbl")
         bp.save(app_id, str(out))  # type: ignore[attr-defined]
