@@ -1,6 +1,9 @@
 """The ``sweep`` flow: NDI replications of every demo over the trim grid, fanned out with ``.map``.
 
 Tasks that touch files (reading references, writing the lake) retry; the rollouts are pure computation.
+Each finished chunk is saved under ``checkpoints`` as it completes, so a killed sweep resumes with the
+chunks still to fly (the key covers code, aircraft, NDI and reference); the folder goes once the lake is
+written.
 The task runner is threads by default; ``sweep.task_runner: dask`` (or the environment variable
 ``PILOTCORE_DASK_ADDRESS``) runs the same tasks on Dask: ``local`` starts a LocalCluster, anything else is a
 scheduler address.
@@ -9,15 +12,18 @@ scheduler address.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
 from prefect import flow, task
+from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from pilotcore.config import ProjectParams, load_params
 from pilotcore.evaluate.rollout import Rollout
 from pilotcore.learn import sweep
+from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
 
 
 @task(retries=2, retry_delay_seconds=1)
@@ -52,16 +58,37 @@ def task_runner(project: ProjectParams) -> Any:
 
 def sweep_flow_for(project: ProjectParams) -> Any:
     @flow(name="sweep", task_runner=task_runner(project), log_prints=True)
-    def sweep_flow(references_dir: Path, out_dir: Path, metrics: Path, report: Path, recording: Path) -> dict[str, Any]:
+    def sweep_flow(references_dir: Path, out_dir: Path, metrics: Path, report: Path, recording: Path,
+                   checkpoints: Path = CHECKPOINT_ROOT / "sweep") -> dict[str, Any]:
         references = load_references(project, references_dir)
         work = sweep.chunks(project)
-        futures = fly_chunk.map([project] * len(work), work, [references[c.maneuver] for c in work])
+        saved = [checkpoints / f"{sweep.chunk_key(project, c, references[c.maneuver])}.npz" for c in work]
+        flown: dict[int, list[Rollout]] = {}
+        for i, path in enumerate(saved):
+            cached = sweep.load_chunk(path)
+            if cached is not None:
+                flown[i] = cached
+        todo = [i for i in range(len(work)) if i not in flown]
+        if flown:
+            print(f"sweep: resuming, {len(flown)} of {len(work)} chunks already flown ({checkpoints})")
+        futures = fly_chunk.map([project] * len(todo), [work[i] for i in todo],
+                                [references[work[i].maneuver] for i in todo])
+        index = {future.task_run_id: i for i, future in zip(todo, futures, strict=True)}
+        for future in as_completed(list(futures)):
+            i = index[future.task_run_id]
+            flown[i] = future.result()
+            sweep.save_chunk(saved[i], flown[i])
+            done = sum(r.completed for r in flown[i])
+            print(f"sweep: chunk {len(flown)}/{len(work)} ({work[i].maneuver}, {len(work[i].points)} trims): "
+                  f"{done} completed")
         results: dict[str, list[Rollout]] = {m: [] for m in project.sweep.maneuvers}
-        for chunk, future in zip(work, futures, strict=True):
-            results[chunk.maneuver] += future.result()
+        for i, chunk in enumerate(work):
+            results[chunk.maneuver] += flown[i]
         for rollouts in results.values():
             rollouts.sort(key=lambda r: (r.vt_fps, r.h_ft))
-        return write_outputs(project, results, out_dir, metrics, report, recording, references_dir)
+        metrics_out = write_outputs(project, results, out_dir, metrics, report, recording, references_dir)
+        shutil.rmtree(checkpoints, ignore_errors=True)
+        return metrics_out
 
     return sweep_flow
 

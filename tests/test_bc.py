@@ -151,3 +151,63 @@ def test_learned_policy_flies_any_aircraft_through_eval(lake: tuple[Path, Path],
                                 "--h-ft", "15000", "--references", str(lake[1])])
     assert wrong.exit_code == 2 and "trained for split_s" in wrong.stderr
     assert maneuvers.get("split_s").id == card["maneuver"]
+
+
+_RESUMABLE_TRAINING = """
+import sys
+from pathlib import Path
+
+import torch
+
+from pilotcore.learn import bc
+from pilotcore.learn.policy import PolicyArchitecture
+
+arch = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
+config = bc.BCConfig(architecture=arch, epochs=int(sys.argv[4]), batch_size=128, learning_rate=3e-3, patience=1000,
+                     threads=1)
+model, _ = bc.train_policy(Path(sys.argv[1]), "split_s", config, checkpoint=Path(sys.argv[2]))
+torch.save(model.state_dict(), sys.argv[3])
+"""
+
+
+def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tuple[Path, Path],
+                                                                        tmp_path: Path) -> None:
+    """SIGKILL during BC training (after epoch 2, before the end), run again: the same weights as no kill."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pilotcore.learn import checkpoint as checkpoint_store
+
+    epochs = 30
+    config = bc.BCConfig(architecture=TINY, epochs=epochs, batch_size=128, learning_rate=3e-3, patience=1000,
+                         threads=1)
+    reference, _ = bc.train_policy(lake[0], "split_s", config)
+    ckpt, out = tmp_path / "ckpt" / "split_s.pt", tmp_path / "weights.pt"
+    command = [sys.executable, "-c", _RESUMABLE_TRAINING, str(lake[0]), str(ckpt), str(out), str(epochs)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while True:
+        assert process.poll() is None, "training ended before it could be killed"
+        assert time.monotonic() < deadline, "no checkpoint after 120 s"
+        if ckpt.exists() and len(torch.load(ckpt, weights_only=True)["history"]) >= 2:
+            break
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL and not out.exists()
+    killed_at = len(torch.load(ckpt, weights_only=True)["history"])
+    assert 2 <= killed_at < epochs
+    assert not [p for p in ckpt.parent.iterdir() if p != ckpt], "a temporary checkpoint was left visible"
+    finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr[-2000:]
+    assert f"resumed from {ckpt} after epoch {killed_at}" in finished.stderr
+    resumed = torch.load(out, weights_only=True)
+    for name, x in reference.state_dict().items():
+        assert torch.equal(x, resumed[name]), name
+    # the same checkpoint under another config is not resumed from
+    other = dataclasses.replace(config, learning_rate=1e-3, epochs=1)
+    key = checkpoint_store.run_key([dataclasses.asdict(other), "bc split_s", TINY.__dict__])
+    assert checkpoint_store.load(ckpt, key, "bc split_s") is None

@@ -132,3 +132,46 @@ def test_eval_refuses_the_expert_on_a_black_box(repo_root: Path) -> None:
                                  "--vt-fps", "750", "--h-ft", "15000"])
     assert result.exit_code == 2
     assert "is a black box" in result.stderr
+
+
+def test_kill_minus_nine_mid_sweep_then_resume_matches_uninterrupted(prefect_harness: None, repo_root: Path,
+                                                                     references: Path, lake: Path,
+                                                                     tmp_path: Path) -> None:
+    """``pilot sweep`` killed with SIGKILL after its first chunk, run again: resumes, and the same lake."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+    from prefect.settings import PREFECT_API_URL
+
+    params = yaml.safe_load((repo_root / "params.yaml").read_text())
+    params["sweep"].update(grid={"vt_fps": [150.0, 700.0, 750.0], "h_ft": [15000.0]}, chunks=2)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    out, checkpoints = tmp_path / "out", tmp_path / ".checkpoints" / "sweep"
+    command = [sys.executable, "-m", "flows.cli", "sweep", "--params", str(tmp_path / "params.yaml"),
+               "--references", str(references), "--out", str(out / "lake"), "--metrics", str(out / "sweep.json"),
+               "--report", str(out / "sweep.md"), "--recording", str(out / "sweep.rrd")]
+    env = {**os.environ, "PREFECT_API_URL": str(PREFECT_API_URL.value())}
+    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    deadline = time.monotonic() + 180
+    while not (checkpoints.exists() and any(checkpoints.glob("*.npz"))):
+        assert process.poll() is None, "the sweep ended before a chunk was seen"
+        assert time.monotonic() < deadline, "no chunk finished in 180 s"
+        time.sleep(0.01)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL
+    assert not (out / "lake").exists(), "a lake was visible before the sweep finished"
+    kept = sorted(checkpoints.glob("*.npz"))
+    assert 1 <= len(kept) < 4
+    finished = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr[-2000:]
+    assert f"resuming, {len(kept)} of 4 chunks already flown" in finished.stdout + finished.stderr
+    assert not checkpoints.exists()
+    expected = sorted(p.relative_to(lake / "lake") for p in (lake / "lake").rglob("*.parquet"))
+    assert sorted(p.relative_to(out / "lake") for p in (out / "lake").rglob("*.parquet")) == expected
+    for name in expected:  # byte-identical files (same checksums), not only equal tables
+        assert (lake / "lake" / name).read_bytes() == (out / "lake" / name).read_bytes(), name

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ import numpy.typing as npt
 import polars as pl
 import torch
 
+from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.policy import (
     N_FEATURES,
     CompositeLSTMPolicy,
@@ -129,17 +131,33 @@ def evaluate_loss(model: CompositeLSTMPolicy, windows: Windows, config: BCConfig
 
 
 def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config: BCConfig,
-        label: str = "bc") -> dict[str, Any]:
-    """Adam with early stopping on the validation loss; the model ends with its best weights."""
+        label: str = "bc", checkpoint: Path | None = None) -> dict[str, Any]:
+    """Adam with early stopping on the validation loss; the model ends with its best weights.
+
+    With ``checkpoint``, the state after every epoch (weights, optimiser, RNGs, history) is saved there and
+    a run killed part-way resumes from the last epoch to the same weights as an uninterrupted run.
+    """
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
     x_all = model.normalise(torch.as_tensor(train.inputs, dtype=torch.float32))
     y_all = torch.as_tensor(train.targets, dtype=torch.float32)
-    best, best_state, stale, history = float("inf"), None, 0, []
+    best, best_state, stale, history, seconds_before = float("inf"), None, 0, [], 0.0
+    finished = False
+    key = checkpoint_store.run_key([dataclasses.asdict(config), label, model.arch.__dict__], train.inputs,
+                                   train.targets, validation.inputs, validation.targets) if checkpoint else ""
+    saved = checkpoint_store.load(checkpoint, key, label)
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        optimiser.load_state_dict(saved["optimiser"])
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        best, best_state, stale = saved["best"], saved["best_state"], saved["stale"]
+        history, seconds_before, finished = saved["history"], saved["seconds"], saved["finished"]
+        print(f"[{label}] resumed from {checkpoint} after epoch {len(history)}", file=sys.stderr, flush=True)
     start = time.perf_counter()
-    for epoch in range(config.epochs):
+    for epoch in range(len(history), 0 if finished else config.epochs):
         model.train()
         order = torch.as_tensor(rng.permutation(len(x_all)))
         running = 0.0
@@ -159,11 +177,18 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
-            if stale >= config.patience:
-                break
+        finished = stale >= config.patience or epoch + 1 == config.epochs
+        if checkpoint is not None:
+            checkpoint_store.save(checkpoint, key, {
+                "model": model.state_dict(), "optimiser": optimiser.state_dict(), "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(), "best": best, "best_state": best_state, "stale": stale,
+                "history": history, "seconds": seconds_before + time.perf_counter() - start,
+                "finished": finished})
+        if finished:
+            break
     if best_state is not None:
         model.load_state_dict(best_state)
-    seconds = time.perf_counter() - start
+    seconds = seconds_before + time.perf_counter() - start
     return {"history": history, "best_validation_loss": best, "epochs_run": len(history), "train_seconds": seconds,
             "windows_per_s": len(x_all) * len(history) / max(seconds, 1e-9)}
 
@@ -176,8 +201,9 @@ def normaliser(train: Windows) -> tuple[FloatArray, FloatArray]:
     return lo, span
 
 
-def train_policy(lake: Path, maneuver: str, config: BCConfig) -> tuple[CompositeLSTMPolicy, dict[str, Any]]:
-    """Windows from the lake, split by rollout, fit; returns the model and its card (without metrics)."""
+def train_policy(lake: Path, maneuver: str, config: BCConfig,
+                 checkpoint: Path | None = None) -> tuple[CompositeLSTMPolicy, dict[str, Any]]:
+    """Windows from the lake, split by rollout, fit (resumable at ``checkpoint``); the model and its card."""
     tables = load_rollouts(lake, maneuver)
     split = split_rollouts(list(tables), config.seed)
     window = config.architecture.window
@@ -185,7 +211,7 @@ def train_policy(lake: Path, maneuver: str, config: BCConfig) -> tuple[Composite
     lo, span = normaliser(data["train"])
     torch.manual_seed(config.seed)
     model = CompositeLSTMPolicy(config.architecture, lo, span)
-    result = fit(model, data["train"], data["validation"], config, label=f"bc {maneuver}")
+    result = fit(model, data["train"], data["validation"], config, label=f"bc {maneuver}", checkpoint=checkpoint)
     result["test_loss"] = evaluate_loss(model, data["test"], config)
     card = {
         "stage": "bc", "maneuver": maneuver, "data_hash": data_hash(lake, maneuver), "split": split,
@@ -214,8 +240,13 @@ class TorchPolicy:
 
 
 def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_path: Path,
-              recording: Path, reports: Path = Path("reports/bc")) -> dict[str, Any]:
-    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid."""
+              recording: Path, reports: Path = Path("reports/bc"),
+              checkpoints: Path = checkpoint_store.CHECKPOINT_ROOT / "bc") -> dict[str, Any]:
+    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid.
+
+    Training checkpoints every epoch under ``checkpoints`` (removed once every output is written), so a
+    killed stage resumes its training where it stopped.
+    """
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.data.io import write_json
@@ -234,7 +265,7 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
     metrics: dict[str, Any] = {}
     recorded = []
     for maneuver_id in project.sweep.maneuvers:
-        model, card = train_policy(lake, maneuver_id, project.bc)
+        model, card = train_policy(lake, maneuver_id, project.bc, checkpoints / f"{maneuver_id}.pt")
         maneuver = maneuvers.get(maneuver_id)
         reference = load_reference(reference_path(references, project, maneuver_id))
         grid = list(project.sweep.grid.points())
@@ -259,6 +290,7 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
         recorded.append((f"ndi-{ndi_runs[0].rollout_id}", ndi_runs[0].table, "ndi expert"))
     write_json(metrics, metrics_path)
     write_recording(recording, "bc", recorded)
+    shutil.rmtree(checkpoints, ignore_errors=True)
     return metrics
 
 

@@ -9,6 +9,8 @@ are listed with their reason in ``metrics/sweep.json``.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -27,12 +29,15 @@ from pilotcore.control.recording import demo_name
 from pilotcore.data.io import atomic_path, read_metadata, write_json, write_parquet
 from pilotcore.data.schema import OBSERVATION_COLUMNS, UNITS
 from pilotcore.evaluate.rollout import ROLLOUT_EXTRA_COLUMNS, NDIPolicy, Rollout, fly_reference
+from pilotcore.learn import checkpoint
 from pilotcore.maneuvers.reference import REFERENCE_TABLE_COLUMNS
 from pilotcore.record import write_recording
 
 FloatArray = npt.NDArray[np.float64]
 ROLLOUT_COLUMNS: tuple[str, ...] = (*OBSERVATION_COLUMNS, *ROLLOUT_EXTRA_COLUMNS)
 PAPER_TRIM = (750.0, 15000.0)
+_ROLLOUT_CODE = ("learn/sweep.py", "evaluate/rollout.py", "control/ndi.py", "aircraft/f16.py", "aircraft/source.py",
+                 "aircraft/trim.py", "aircraft/tables.py", "aircraft/params.py", "maneuvers/__init__.py")
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,35 @@ def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> li
         out.append(Rollout(rollout_id(chunk.maneuver, vt[i], h[i]), float(vt[i]), float(h[i]), empty,
                            f"cannot trim: {trims.reasons[i]}", False, ()))
     return sorted(out, key=lambda r: (r.vt_fps, r.h_ft))
+
+
+def chunk_key(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> str:
+    """Everything a chunk's rollouts depend on: code, source aircraft, NDI, sampling, its trims, the reference."""
+    config = [checkpoint.code_hash(*_ROLLOUT_CODE), source_params(project).content_hash(),
+              dataclasses.asdict(project.sim), dataclasses.asdict(project.ndi), dataclasses.asdict(project.evaluate),
+              chunk.maneuver, chunk.points]
+    return checkpoint.run_key(config, reference)[:20]
+
+
+def save_chunk(path: Path, rollouts: list[Rollout]) -> None:
+    """A finished chunk's rollouts as one ``.npz`` (no pickle), atomically: what an interrupted sweep resumes."""
+    meta = [{"rollout_id": r.rollout_id, "vt_fps": r.vt_fps, "h_ft": r.h_ft, "terminated_reason": r.terminated_reason,
+             "completed": r.completed, "completion_reasons": list(r.completion_reasons), "metrics": r.metrics}
+            for r in rollouts]
+    arrays = {f"table_{i}": r.table for i, r in enumerate(rollouts)}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, **arrays)  # type: ignore[arg-type]
+
+
+def load_chunk(path: Path) -> list[Rollout] | None:
+    """The rollouts :func:`save_chunk` wrote, or None when there is no such file."""
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(data["meta"].tobytes())
+        return [Rollout(m["rollout_id"], m["vt_fps"], m["h_ft"], data[f"table_{i}"], m["terminated_reason"],
+                        m["completed"], tuple(m["completion_reasons"]), m["metrics"]) for i, m in enumerate(meta)]
 
 
 def _partition(out_dir: Path, maneuver: str, vt: float, h: float) -> Path:
