@@ -174,7 +174,8 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
         adapt=dataclasses.replace(project.adapt, timesteps=200, weight_sweep=(0.0,), threads=1, net_arch=(32, 32),
                                   warmup_steps=50, eval_every=100))
     metrics = adapt.run_stage(project, out / "tl", refs, tmp_path / "models", tmp_path / "adapt.json",
-                              tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots")
+                              tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots", tmp_path / "ckpt")
+    assert not (tmp_path / "ckpt").exists(), "training checkpoints outlived the finished stage"
     rows = metrics["split_s"]
     for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
         assert np.isfinite(rows[name]["pqr_mse"]) and rows[name]["duration_s"] > 0, name
@@ -197,3 +198,75 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     actor_file.write_bytes(raw[:100] + bytes([raw[100] ^ 0xFF]) + raw[101:])
     with pytest.raises(PilotcoreError, match="SHA-256 does not match"):
         residual.load_residual(directory)
+
+
+_TD3_TRAINING = """
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from pilotcore.aircraft.factory import make_aircraft
+from pilotcore.config import load_params
+from pilotcore.learn import env, residual
+from pilotcore.learn.bc import TorchPolicy
+from pilotcore.learn.policy import load_model
+from pilotcore.learn.sweep import load_reference
+
+params, base_dir, reference_file, checkpoint, out = sys.argv[1:6]
+project = load_params(Path(params))
+config = dataclasses.replace(project.adapt, timesteps=1200, warmup_steps=100, eval_every=400, critic_only_updates=200,
+                             net_arch=(32, 32), threads=1, buffer_size=5000)
+base = TorchPolicy(load_model(Path(base_dir))[0])
+reference = load_reference(Path(reference_file))
+make_env = lambda: env.ManeuverTrackingEnv(lambda: make_aircraft("updated_target", project), reference,  # noqa: E731
+                                           [(750.0, 15000.0)], base, config.env)
+model, curves, _ = residual.train(make_env, config, "kill-test", Path(checkpoint) if checkpoint != "-" else None,
+                                  key="test", checkpoint_every_s=0.0)
+torch.save(model.policy.state_dict(), out)
+Path(out + ".json").write_text(json.dumps(curves))
+"""
+
+
+def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setup, repo_root: Path,  # type: ignore[no-untyped-def]
+                                                                            tmp_path: Path) -> None:
+    """TD3 training killed with SIGKILL part-way, run again: it resumes at the last episode boundary and ends
+    with the same networks (actor, critic, targets) and the same curves as a run never interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    _, out, refs, _, _ = setup
+    args = [str(repo_root / "params.yaml"), str(out / "tl" / "split_s"), str(refs / "split_s_vt750_h15000.parquet")]
+    base = subprocess.run([sys.executable, "-c", _TD3_TRAINING, *args, "-", str(tmp_path / "plain.pt")],
+                          capture_output=True, text=True, timeout=300)
+    assert base.returncode == 0, base.stderr[-2000:]
+    ckpt = tmp_path / "ckpt" / "td3.pt"
+    command = [sys.executable, "-c", _TD3_TRAINING, *args, str(ckpt), str(tmp_path / "resumed.pt")]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while True:
+        assert process.poll() is None, "training ended before it could be killed"
+        assert time.monotonic() < deadline, "no checkpoint past step 300 in 240 s"
+        if ckpt.exists() and torch.load(ckpt, weights_only=True)["num_timesteps"] >= 300:
+            break
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL and not (tmp_path / "resumed.pt").exists()
+    state = torch.load(ckpt, weights_only=True)
+    assert not state["finished"] and state["num_timesteps"] < 1200
+    finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr[-2000:]
+    assert f"resumed from {ckpt} at step {state['num_timesteps']}" in finished.stderr
+    plain, resumed = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in ("plain", "resumed"))
+    assert plain.keys() == resumed.keys()
+    for name in plain:
+        assert torch.equal(plain[name], resumed[name]), name
+    assert (json.loads((tmp_path / "plain.pt.json").read_text())
+            == json.loads((tmp_path / "resumed.pt.json").read_text()))
+    assert torch.load(ckpt, weights_only=True)["finished"]

@@ -41,13 +41,15 @@ def _fly(aircraft: Any, controller: Any, reference: Any, maneuver: Any, project:
     return evaluate_points(aircraft, controller, reference, maneuver, project.evaluate, [point])[0]
 
 
-def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: Path, models: Path) -> dict[str, Any]:
+def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: Path, models: Path,
+                   checkpoints: Path | None = None) -> dict[str, Any]:
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
     from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, model_mass_balance
     from pilotcore.config import source_params, target_params
     from pilotcore.evaluate.rollout import WindowPolicyController, eval_record
     from pilotcore.learn.bc import TorchPolicy
+    from pilotcore.learn.checkpoint import run_key
     from pilotcore.learn.env import ENV_ID, ManeuverTrackingEnv
     from pilotcore.learn.policy import load_model
     from pilotcore.learn.sweep import load_reference, reference_path
@@ -64,8 +66,15 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     def plane() -> Any:
         return make_aircraft(config.aircraft, project)
 
+    depends = run_key([base_card["weights_sha256"], repr(project.aircraft), dataclasses.asdict(project.evaluate),
+                       point], reference)
+
+    def at(name: str) -> Path | None:
+        return checkpoints / f"{maneuver_id}-{name}.pt" if checkpoints is not None else None
+
     model, curves, seconds = residual.train(
-        lambda: ManeuverTrackingEnv(plane, reference, [point], base, config.env), config, f"adapt {maneuver_id}")
+        lambda: ManeuverTrackingEnv(plane, reference, [point], base, config.env), config, f"adapt {maneuver_id}",
+        at("tl_td3"), depends)
     curve = curves["episodes"]
     card = {"stage": "adapt", "maneuver": maneuver_id, "aircraft": config.aircraft, "env_id": ENV_ID,
             "base": {"path": str(base_dir), "weights_sha256": base_card["weights_sha256"]},
@@ -79,7 +88,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     scratch_config = residual.replace_env(config, c_rl=config.scratch_c_rl)
     scratch, scratch_curves, scratch_seconds = residual.train(
         lambda: ManeuverTrackingEnv(plane, reference, [point], None, scratch_config.env), scratch_config,
-        f"td3-scratch {maneuver_id}")
+        f"td3-scratch {maneuver_id}", at("td3_scratch"), depends)
     scratch_curve = scratch_curves["episodes"]
     residual.save_residual(scratch, models / "adapt_scratch" / maneuver_id,
                            {**card, "stage": "adapt_scratch", "base": None,
@@ -184,11 +193,16 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
 
 
 def run_stage(project: Any, tl_models: Path, references: Path, models: Path, metrics_path: Path, recording: Path,
-              reports: Path, plots: Path) -> dict[str, Any]:
+              reports: Path, plots: Path, checkpoints: Path = Path(".checkpoints") / "adapt") -> dict[str, Any]:
+    """Every maneuver, then recordings, metrics and reports. TD3 training checkpoints under ``checkpoints``
+    (a killed stage resumes each training run where it stopped); the folder goes once the outputs exist."""
+    import shutil
+
     from pilotcore.data.io import write_json
     from pilotcore.record import write_curves, write_recording
 
-    results = {m: adapt_maneuver(project, m, tl_models, references, models) for m in project.sweep.maneuvers}
+    results = {m: adapt_maneuver(project, m, tl_models, references, models, checkpoints)
+               for m in project.sweep.maneuvers}
     write_recording(recording, "adapt", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
                                          for m, r in results.items() for name, run in r["runs"].items()])
     write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training",
@@ -206,5 +220,6 @@ def run_stage(project: Any, tl_models: Path, references: Path, models: Path, met
                for m, r in results.items()}
     write_json(metrics, metrics_path)
     write_reports(results, project, reports, plots)
+    shutil.rmtree(checkpoints, ignore_errors=True)
     return metrics
 

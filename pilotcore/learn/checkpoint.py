@@ -61,7 +61,7 @@ def load(path: Path | None, key: str, label: str) -> dict[str, Any] | None:
 
 def numpy_global_state() -> dict[str, Any]:
     """``np.random.get_state()`` as plain types (``weights_only`` loads them)."""
-    name, keys, pos, has_gauss, cached = np.random.get_state()  # type: ignore[misc]  # noqa: NPY002 (SB3 uses it)
+    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002 (SB3 uses it)
     return {"name": name, "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)), "pos": int(pos),
             "has_gauss": int(has_gauss), "cached": float(cached)}
 

@@ -5,6 +5,7 @@ Registered as ``pilotcore/ManeuverTracking-v0`` (see :func:`register`).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -151,6 +152,8 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
+        self.reset_rng_state = copy.deepcopy(self.np_random.bit_generator.state)
+        """The generator before this episode's draws: a resumed training run replays the reset from it."""
         self.trim = self.trims[int(self.np_random.integers(len(self.trims)))]
         self.aircraft.reset_to([self.trim[0]], [self.trim[1]])
         if self.base is not None:

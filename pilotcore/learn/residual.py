@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import random
 import sys
 import time
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from pilotcore.data.io import atomic_path
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
+from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.env import COMMAND_HIGH, COMMAND_LOW, N_OBSERVATIONS, EnvConfig, observation_vector
 
 FloatArray = npt.NDArray[np.float64]
@@ -192,6 +194,23 @@ class CurveCallback(BaseCallback):
         self._return = 0.0
         self._length = 0
         self._best: tuple[float, Any] | None = None
+        self.on_boundary: Any = None
+        """Called at the first step boundary after an episode ended (a clean point to checkpoint)."""
+        self.every_s = 0.0
+        self._at_boundary, self._saved_at, self.resumed = False, time.perf_counter(), False
+
+    def state(self) -> dict[str, Any]:
+        return {"rows": self.rows, "evaluations": self.evaluations, "best": self._best}
+
+    def restore(self, state: dict[str, Any], seconds: float) -> None:
+        self.rows, self.evaluations, self._best = state["rows"], state["evaluations"], state["best"]
+        self.start, self.resumed = time.perf_counter() - seconds, True
+
+    def _on_rollout_start(self) -> None:
+        if self._at_boundary and self.on_boundary is not None and time.perf_counter() - self._saved_at >= self.every_s:
+            self.on_boundary()
+            self._saved_at = time.perf_counter()
+        self._at_boundary = False
 
     def _evaluate(self) -> None:
         if self.eval_env is None:
@@ -209,7 +228,8 @@ class CurveCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         self._first_obs = self.model._last_obs.copy()  # type: ignore[union-attr]
-        self._evaluate()  # the zero residual: the base policy alone
+        if not self.resumed:
+            self._evaluate()  # the zero residual: the base policy alone
 
     def _on_training_end(self) -> None:
         self._evaluate()
@@ -241,6 +261,7 @@ class CurveCallback(BaseCallback):
                   file=sys.stderr, flush=True)
             self._return, self._length = 0.0, 0
             self._first_obs = self.locals["new_obs"].copy()
+            self._at_boundary = True
         return True
 
 
@@ -261,17 +282,99 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     return model
 
 
-def train(make_env: Any, config: AdaptConfig, label: str) -> tuple[ResidualTD3, dict[str, Any], float]:
+def train(make_env: Any, config: AdaptConfig, label: str, checkpoint: Path | None = None, key: str = "",
+          checkpoint_every_s: float = 30.0) -> tuple[ResidualTD3, dict[str, Any], float]:
     """Train on ``make_env()`` for ``config.timesteps`` (a second ``make_env()`` for the periodic deterministic
     evaluations); returns the model holding the best evaluated actor, the curves (``episodes``,
-    ``evaluations``) and the wall time."""
+    ``evaluations``) and the wall time.
+
+    With ``checkpoint``, the whole training state (networks, optimisers, replay buffer, noise, every RNG, the
+    environment's generator, the curves) is saved at an episode boundary at most every ``checkpoint_every_s``
+    and once finished; a killed run resumes from it to the same actor as an uninterrupted run. ``key`` names
+    what the run depends on beyond ``config`` and ``label`` (base policy, aircraft, reference).
+    """
     from stable_baselines3.common.monitor import Monitor
 
     model = make_td3(Monitor(make_env()), config)
     callback = CurveCallback(label, config.timesteps, make_env(), config.eval_every)
+    run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
+                                        checkpoint_store.code_hash(*_TRAINING_CODE)]) if checkpoint else ""
+    saved = checkpoint_store.load(checkpoint, run_key, label)
+    before = 0.0
+    if saved is not None:
+        before = saved["seconds"]
+        _restore_training(model, callback, saved)
+        if saved["finished"]:
+            print(f"[{label}] already trained ({checkpoint})", file=sys.stderr, flush=True)
+            return model, {"episodes": callback.rows, "evaluations": callback.evaluations}, before
+        print(f"[{label}] resumed from {checkpoint} at step {model.num_timesteps}", file=sys.stderr, flush=True)
     start = time.perf_counter()
-    model.learn(total_timesteps=config.timesteps, callback=callback)
-    return model, {"episodes": callback.rows, "evaluations": callback.evaluations}, time.perf_counter() - start
+
+    def save(finished: bool = False) -> None:
+        assert checkpoint is not None
+        checkpoint_store.save(checkpoint, run_key, _training_state(
+            model, callback, before + time.perf_counter() - start, finished))
+
+    if checkpoint is not None:
+        callback.on_boundary, callback.every_s = save, checkpoint_every_s
+    model.learn(total_timesteps=config.timesteps - model.num_timesteps, callback=callback,
+                reset_num_timesteps=saved is None)
+    seconds = before + time.perf_counter() - start
+    if checkpoint is not None:
+        save(finished=True)
+    return model, {"episodes": callback.rows, "evaluations": callback.evaluations}, seconds
+
+
+_TRAINING_CODE = ("learn/residual.py", "learn/env.py", "learn/bc.py", "learn/policy.py", "evaluate/rollout.py",
+                  "aircraft/jsbsim_backend.py")
+_BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def _training_state(model: ResidualTD3, callback: CurveCallback, seconds: float, finished: bool) -> dict[str, Any]:
+    """Everything the next steps of training depend on, as plain tensors and numbers (``weights_only``)."""
+    buffer: Any = model.replay_buffer
+    filled = buffer.buffer_size if buffer.full else buffer.pos
+    noise: Any = model.action_noise
+    env: Any = model.get_env().envs[0].unwrapped  # type: ignore[union-attr]
+    return {
+        "policy": model.policy.state_dict(), "actor_optimiser": model.actor.optimizer.state_dict(),
+        "critic_optimiser": model.critic.optimizer.state_dict(),
+        "buffer": {"pos": buffer.pos, "full": buffer.full,
+                   **{name: torch.from_numpy(getattr(buffer, name)[:filled].copy()) for name in _BUFFER_FIELDS}},
+        "num_timesteps": model.num_timesteps, "n_updates": model._n_updates, "episode_num": model._episode_num,
+        "noise": {"rng": noise.rng.bit_generator.state, "state": torch.from_numpy(noise.state.copy()),
+                  "steps": noise.steps},
+        "torch_rng": torch.get_rng_state(), "numpy_rng": checkpoint_store.numpy_global_state(),
+        "python_rng": random.getstate(), "env_rng": env.reset_rng_state,
+        "callback": callback.state(), "seconds": seconds, "finished": finished,
+    }
+
+
+def _restore_training(model: ResidualTD3, callback: CurveCallback, state: dict[str, Any]) -> None:
+    """The inverse of :func:`_training_state`; the environment is reset exactly as at the saved boundary."""
+    model.policy.load_state_dict(state["policy"])
+    model.actor.optimizer.load_state_dict(state["actor_optimiser"])
+    model.critic.optimizer.load_state_dict(state["critic_optimiser"])
+    buffer: Any = model.replay_buffer
+    saved = state["buffer"]
+    for name in _BUFFER_FIELDS:
+        rows = saved[name].numpy()
+        getattr(buffer, name)[: len(rows)] = rows
+    buffer.pos, buffer.full = saved["pos"], saved["full"]
+    model.num_timesteps, model._n_updates, model._episode_num = (
+        state["num_timesteps"], state["n_updates"], state["episode_num"])
+    noise: Any = model.action_noise
+    noise.rng.bit_generator.state = state["noise"]["rng"]
+    noise.state, noise.steps = state["noise"]["state"].numpy().copy(), state["noise"]["steps"]
+    vec: Any = model.get_env()
+    vec.reset()  # spends the seed SB3 gave the environment at construction
+    vec.envs[0].unwrapped.np_random.bit_generator.state = state["env_rng"]
+    obs, _ = vec.envs[0].reset()  # the episode that began at the saved boundary, drawn again
+    model._last_obs = np.asarray(obs)[None].copy()
+    callback.restore(state["callback"], state["seconds"])
+    torch.set_rng_state(state["torch_rng"])
+    checkpoint_store.set_numpy_global_state(state["numpy_rng"])
+    random.setstate(state["python_rng"])
 
 
 def _sha256(path: Path) -> str:
