@@ -39,7 +39,8 @@ _SOURCE_NAMES = ("source", "f16")
 
 
 def _friendly_errors(func: F) -> F:
-    """Turn a :class:`PilotcoreError` into one line on stderr and exit status 2."""
+    """Turn a :class:`PilotcoreError` into one line on stderr and exit status 2, an ``OSError`` (disk full,
+    unwritable folder) into one line naming the file and exit status 3."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -48,6 +49,10 @@ def _friendly_errors(func: F) -> F:
         except PilotcoreError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(code=2) from None
+        except OSError as exc:  # disk full, file too large, unwritable or missing folder: the machine, not a bug
+            where = exc.filename or "an output file"
+            typer.echo(f"error: cannot write or read {where}: {exc.strerror or exc}", err=True)
+            raise typer.Exit(code=3) from None
 
     return wrapper  # type: ignore[return-value]
 

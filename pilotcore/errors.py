@@ -21,3 +21,7 @@ class TrimError(PilotcoreError):
 
 class DepartureError(PilotcoreError):
     """A simulated aircraft left the region where its model means anything (NaN, no airspeed, ...)."""
+
+
+class OutputError(PilotcoreError, OSError):
+    """An output could not be written (disk full, file too large, unwritable folder): names the file."""

@@ -17,16 +17,25 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pilotcore.errors import DataError
+from pilotcore.errors import DataError, OutputError
 
 METADATA_KEY = b"pilotcore"
 
 
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``.
+
+    A failed write (disk full, file too large, unwritable folder) raises :class:`OutputError` naming ``path``;
+    the temporary file is removed and ``path`` keeps whatever it held before.
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    except OSError as exc:
+        blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+        reason = f"{blocking} is a file, not a folder" if blocking else exc.strerror or str(exc)
+        raise OutputError(f"{path}: cannot create it ({reason})") from exc
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -34,8 +43,16 @@ def atomic_path(path: Path) -> Iterator[Path]:
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"{path}: could not be written ({_reason(exc)}); nothing was left under its name") from exc
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _reason(exc: OSError) -> str:
+    """``File too large`` for pyarrow's ``Error writing bytes ... [errno 27] File too large`` as for ``open``."""
+    text = exc.strerror or str(exc)
+    return text.rsplit("] ", 1)[-1] if "[errno" in text else text
 
 
 def write_parquet(table: pa.Table, path: Path, metadata: Mapping[str, Any]) -> Path:

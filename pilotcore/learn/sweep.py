@@ -166,9 +166,29 @@ def report_markdown(results: dict[str, list[Rollout]]) -> str:
 def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_dir: Path, metrics_path: Path,
                report_path: Path, recording_path: Path, references_dir: Path) -> dict[str, Any]:
     """Write the lake (atomically, as a whole directory), metrics, report and recording; returns metrics."""
-    params = source_params(project)
     staging = out_dir.with_name(f".tmp-{out_dir.name}-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
+    try:
+        _write_partitions(project, results, staging, references_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)  # a failed write (disk full, ...) leaves no half lake
+        raise
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    staging.mkdir(parents=True, exist_ok=True)
+    os.replace(staging, out_dir)
+    metrics = {m: _summary(m, rs) for m, rs in results.items()}
+    write_json(metrics, metrics_path)
+    with atomic_path(report_path) as tmp:
+        tmp.write_text(report_markdown(results))
+    write_recording(recording_path, "sweep", (
+        (r.rollout_id, r.table, _info(m, r)) for m, rs in results.items() for r in rs))
+    return metrics
+
+
+def _write_partitions(project: ProjectParams, results: dict[str, list[Rollout]], staging: Path,
+                      references_dir: Path) -> None:
+    params = source_params(project)
     for maneuver, rollouts in results.items():
         reference_meta = read_metadata(reference_path(references_dir, project, maneuver))
         for r in rollouts:
@@ -182,17 +202,6 @@ def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_di
                            "dt_s": project.sim.dt_s},
                 "metrics": r.metrics, "units": UNITS,
             })
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    staging.mkdir(parents=True, exist_ok=True)
-    os.replace(staging, out_dir)
-    metrics = {m: _summary(m, rs) for m, rs in results.items()}
-    write_json(metrics, metrics_path)
-    with atomic_path(report_path) as tmp:
-        tmp.write_text(report_markdown(results))
-    write_recording(recording_path, "sweep", (
-        (r.rollout_id, r.table, _info(m, r)) for m, rs in results.items() for r in rs))
-    return metrics
 
 
 def _info(maneuver: str, r: Rollout) -> str:
