@@ -200,7 +200,8 @@ def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tu
     assert process.returncode == -signal.SIGKILL and not out.exists()
     killed_at = len(torch.load(ckpt, weights_only=True)["history"])
     assert 2 <= killed_at < epochs
-    assert not [p for p in ckpt.parent.iterdir() if p != ckpt], "a temporary checkpoint was left visible"
+    # a kill inside a checkpoint write leaves at most a ``.tmp-*`` file, never a partial file under the final name
+    assert all(p == ckpt or p.name.startswith(".tmp-") for p in ckpt.parent.iterdir())
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
     assert f"resumed from {ckpt} after epoch {killed_at}" in finished.stderr

@@ -193,6 +193,19 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     again = evaluate_points(make_aircraft("updated_target", project), controller, reference, SPLIT_S,
                             project.evaluate, [(750.0, 15000.0)])[0]  # what `pilot eval --policy DIR` flies
     assert again.metrics["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-9)
+    td3 = residual.load_td3(directory, models_root=tmp_path / "models")  # the SB3 zip, hash-checked
+    obs = np.zeros((1, env.N_OBSERVATIONS), dtype=np.float32)
+    actor, _ = residual.load_residual(directory)
+    with torch.no_grad():
+        assert torch.equal(td3.actor(torch.as_tensor(obs)), actor(torch.as_tensor(obs)))
+    with pytest.raises(PilotcoreError, match="opened only from the project's"):
+        residual.load_td3(directory, models_root=tmp_path / "elsewhere")
+    zip_file = directory / residual.SB3_FILE
+    zipped = zip_file.read_bytes()
+    zip_file.write_bytes(zipped + b"appended")
+    with pytest.raises(PilotcoreError, match="SHA-256 does not match"):
+        residual.load_td3(directory, models_root=tmp_path / "models")
+    zip_file.write_bytes(zipped)
     actor_file = directory / residual.ACTOR_FILE
     raw = actor_file.read_bytes()
     actor_file.write_bytes(raw[:100] + bytes([raw[100] ^ 0xFF]) + raw[101:])

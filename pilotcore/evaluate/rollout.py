@@ -197,6 +197,12 @@ def evaluate_points(aircraft: Aircraft, controller: Controller, reference: Float
     return fly_reference(aircraft, controller, reference, maneuver, config, ids)
 
 
+
+def fly_point(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
+              config: RolloutConfig, point: tuple[float, float]) -> Rollout:
+    """One rollout of ``controller`` from the trim ``point``: :func:`evaluate_points` for a single point."""
+    return evaluate_points(aircraft, controller, reference, maneuver, config, [point])[0]
+
 def envelope_summary(rollouts: list[Rollout]) -> dict[str, float]:
     """Completion rate and the PQR-MSE median and max over a grid of rollouts (the DESIGN.md summary)."""
     pqr = np.array([r.metrics["pqr_mse"] for r in rollouts if len(r.table)])

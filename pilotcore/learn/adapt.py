@@ -36,9 +36,9 @@ def residual_controller(directory: Path, reference: Any) -> Any:
 
 
 def _fly(aircraft: Any, controller: Any, reference: Any, maneuver: Any, project: Any, point: Any) -> Any:
-    from pilotcore.evaluate.rollout import evaluate_points
+    from pilotcore.evaluate.rollout import fly_point
 
-    return evaluate_points(aircraft, controller, reference, maneuver, project.evaluate, [point])[0]
+    return fly_point(aircraft, controller, reference, maneuver, project.evaluate, point)
 
 
 def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: Path, models: Path,

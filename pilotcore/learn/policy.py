@@ -123,18 +123,26 @@ def save_model(model: CompositeLSTMPolicy, directory: Path, card: dict[str, Any]
     return directory
 
 
-def load_model(directory: Path) -> tuple[CompositeLSTMPolicy, dict[str, Any]]:
-    """Load a model directory; a tampered or pickle-based weights file is refused with a clear error."""
-    card_path, weights_path = directory / CARD_FILE, directory / WEIGHTS_FILE
+def load_verified_state(directory: Path, weights_name: str, sha_key: str,
+                        what: str = "model") -> tuple[dict[str, Any], dict[str, Any]]:
+    """The state dict ``directory/weights_name`` and the card, after checking its SHA-256 against
+    ``card[sha_key]``; loaded with ``weights_only=True``: a tampered or pickle-based file is refused."""
+    card_path, weights_path = directory / CARD_FILE, directory / weights_name
     if not card_path.exists() or not weights_path.exists():
-        raise PilotcoreError(f"{directory}: not a model directory (needs {CARD_FILE} and {WEIGHTS_FILE})")
+        raise PilotcoreError(f"{directory}: not a {what} directory (needs {CARD_FILE} and {weights_name})")
     card = json.loads(card_path.read_text())
-    if _sha256(weights_path) != card.get("weights_sha256"):
+    if _sha256(weights_path) != card.get(sha_key):
         raise PilotcoreError(f"{weights_path}: SHA-256 does not match {card_path}; refusing a modified model file")
     try:
         state = torch.load(weights_path, weights_only=True, map_location="cpu")
     except Exception as exc:  # torch raises UnpicklingError (and others) for anything but plain tensors
         raise PilotcoreError(f"{weights_path}: refused, not a plain state dict ({type(exc).__name__})") from exc
+    return state, card
+
+
+def load_model(directory: Path) -> tuple[CompositeLSTMPolicy, dict[str, Any]]:
+    """Load a model directory; a tampered or pickle-based weights file is refused with a clear error."""
+    state, card = load_verified_state(directory, WEIGHTS_FILE, "weights_sha256")
     arch = card["architecture"]
     model = CompositeLSTMPolicy(PolicyArchitecture(**{**arch, "head_hidden": tuple(arch["head_hidden"])}),
                                 np.zeros(N_FEATURES), np.ones(N_FEATURES))

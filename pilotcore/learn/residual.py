@@ -40,6 +40,7 @@ from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.env import COMMAND_HIGH, COMMAND_LOW, N_OBSERVATIONS, EnvConfig, observation_vector
+from pilotcore.learn.policy import load_verified_state
 
 FloatArray = npt.NDArray[np.float64]
 ACTOR_FILE, CARD_FILE, SB3_FILE = "actor.pt", "card.json", "td3.zip"
@@ -407,20 +408,28 @@ def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
 
 def load_residual(directory: Path) -> tuple[nn.Sequential, dict[str, Any]]:
     """The residual actor of a model directory, after checking its SHA-256 against the card."""
-    card_path, actor_path = directory / CARD_FILE, directory / ACTOR_FILE
-    if not card_path.exists() or not actor_path.exists():
-        raise PilotcoreError(f"{directory}: not a residual model directory (needs {CARD_FILE} and {ACTOR_FILE})")
-    card = json.loads(card_path.read_text())
-    if _sha256(actor_path) != card.get("actor_sha256"):
-        raise PilotcoreError(f"{actor_path}: SHA-256 does not match {card_path}; refusing a modified model file")
-    try:
-        state = torch.load(actor_path, weights_only=True, map_location="cpu")
-    except Exception as exc:
-        raise PilotcoreError(f"{actor_path}: refused, not a plain state dict ({type(exc).__name__})") from exc
+    state, card = load_verified_state(directory, ACTOR_FILE, "actor_sha256", "residual model")
     actor = actor_network(tuple(card["net_arch"]))
     actor.load_state_dict(state)
     actor.eval()
     return actor, card
+
+
+def load_td3(directory: Path, models_root: Path = Path("models")) -> TD3:
+    """The SB3 TD3 of a residual model directory, to continue training or inspect it in SB3.
+
+    An SB3 zip holds pickled objects, which run code when loaded: only one inside the project's own
+    ``models_root`` whose SHA-256 matches its card is opened. pilotcore itself never calls this to fly a
+    policy (``actor.pt`` is loaded with ``weights_only=True``)."""
+    path, card_path = directory / SB3_FILE, directory / CARD_FILE
+    if not path.resolve().is_relative_to(models_root.resolve()):
+        raise PilotcoreError(f"{path}: refused, SB3 files are opened only from the project's {models_root}/ "
+                             "(unpickling runs code)")
+    if not path.exists() or not card_path.exists():
+        raise PilotcoreError(f"{directory}: not a residual model directory (needs {CARD_FILE} and {SB3_FILE})")
+    if _sha256(path) != json.loads(card_path.read_text()).get("td3_zip_sha256"):
+        raise PilotcoreError(f"{path}: SHA-256 does not match {card_path}; refusing a modified model file")
+    return ResidualTD3.load(path, device="cpu")
 
 
 class ResidualController:

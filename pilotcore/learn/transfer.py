@@ -182,11 +182,11 @@ def heavier(params: Any, fraction: float, gross_weight_lbf: float, base: dict[st
 
 def _evaluate(aircraft: Any, model: CompositeLSTMPolicy, reference: FloatArray, maneuver: Any, project: Any,
               point: tuple[float, float]) -> Any:
-    from pilotcore.evaluate.rollout import WindowPolicyController, evaluate_points
+    from pilotcore.evaluate.rollout import WindowPolicyController, fly_point
     from pilotcore.learn.bc import TorchPolicy
 
     controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
-    return evaluate_points(aircraft, controller, reference, maneuver, project.evaluate, [point])[0]
+    return fly_point(aircraft, controller, reference, maneuver, project.evaluate, point)
 
 
 def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos: Path, references: Path,
