@@ -578,7 +578,9 @@ def bc_command(
 ) -> None:
     """Stage ``bc``: behaviour cloning, one policy per maneuver (a Prefect flow), evaluated beside the NDI."""
     from flows.bc import bc_flow
+    from pilotcore.config import load_params
 
+    load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
     metrics = bc_flow(params, lake, references, models, metrics_out, recording, reports)
     if as_json:
         _print_json(metrics)
@@ -639,7 +641,9 @@ def cdagger_command(
     if method not in METHODS:
         raise PilotcoreError(f"--method: unknown '{method}'; known: {', '.join(METHODS)}")
     from flows.cdagger import cdagger_flow
+    from pilotcore.config import load_params
 
+    load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
     summary = cdagger_flow(params, bc_models, lake, references, data, models, metrics_out, method, recordings, reports)
     if as_json:
         _print_json(summary)

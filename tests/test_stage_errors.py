@@ -61,3 +61,18 @@ def test_learning_params_are_checked(repo_root: Path, tmp_path: Path, section: s
     with pytest.raises(ConfigError) as error:
         load_params(tmp_path / "params.yaml")
     assert message in str(error.value)
+
+
+@pytest.mark.parametrize("stage", ["trim-grid", "references", "sweep", "bc", "cdagger", "tl", "adapt"])
+def test_a_params_typo_stops_every_stage_before_it_runs(repo_root: Path, tmp_path: Path, stage: str,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole params.yaml is checked first, whatever section the stage reads: a typo in ``bc`` stops
+    ``trim-grid`` too, in one line with a did-you-mean, before any flow, server or output."""
+    raw = yaml.safe_load((repo_root / "params.yaml").read_text())
+    raw["bc"]["learning_rte"] = raw["bc"].pop("learning_rate")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw))
+    monkeypatch.chdir(tmp_path)  # the stages' default outputs (data/, models/, metrics/) would land here
+    before = set(tmp_path.rglob("*"))
+    _refused([stage, "--params", str(tmp_path / "params.yaml")],
+             "bc.learning_rte: unknown key (did you mean 'learning_rate'?)")
+    assert set(tmp_path.rglob("*")) == before
