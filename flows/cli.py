@@ -441,6 +441,7 @@ def eval_command(
     from pilotcore.record import write_recording
 
     project = load_params(params)
+    make_aircraft(aircraft, project)  # an unknown name is refused before anything else
     if policy == "ndi":
         if aircraft not in _SOURCE_NAMES:
             raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; "

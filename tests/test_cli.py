@@ -123,3 +123,22 @@ def test_bench_sim_json_shape(repo_root: Path) -> None:
     assert out["process_start"]["second_process_s"] > 0
     assert [row["n"] for row in out["jsbsim_interface"]] == [1, 16]
     assert all(row["aircraft_steps_per_s"] > 0 for row in out["jsbsim_interface"])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["trim", "--vt-fps", "-5", "--h-ft", "0"], "vt_fps: every airspeed must be a finite number > 0"),
+        (["trim", "--vt-fps", "500", "--h-ft", "nan"], "h_ft: every altitude must be finite"),
+        (["trim", "--vt-fps", "500", "--h-ft", "0", "--xcg", "1.5"], "xcg_cbar: must lie on the chord"),
+        (["eval", "--maneuver", "loop", "--vt-fps", "750", "--h-ft", "15000"], "unknown maneuver 'loop'"),
+        (["eval", "--maneuver", "split_s", "--vt-fps", "750", "--h-ft", "15000", "--aircraft", "f-22"],
+         "--aircraft: unknown aircraft 'f-22'"),
+        (["view", "/nonexistent"], "/nonexistent: not a .rrd file or a folder"),
+    ],
+)
+def test_bad_command_line_values_are_one_line_without_traceback(args: list[str], message: str) -> None:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert message in result.stderr and "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1

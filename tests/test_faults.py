@@ -73,14 +73,16 @@ def test_two_dvc_repro_at_once_the_second_is_refused_and_the_first_finishes(repo
     while not started.exists():
         assert first.poll() is None and time.monotonic() < deadline, "the first dvc repro never started its stage"
         time.sleep(0.05)
-    second = subprocess.run([str(BIN / "dvc"), "repro", "hold"], cwd=work, env=_env(), capture_output=True,
-                            text=True, timeout=120)
+    try:
+        second = subprocess.run([str(BIN / "dvc"), "repro", "hold"], cwd=work, env=_env(), capture_output=True,
+                                text=True, timeout=120)
+    finally:
+        release.touch()  # never leave the first run waiting, whatever happened to the second
     assert second.returncode != 0
     errors = [line for line in second.stderr.splitlines() if line.startswith("ERROR")]
     assert len(errors) == 1 and "is busy, it is being blocked by" in errors[0], second.stderr
     assert "Traceback" not in second.stderr
     assert (work / "dvc.lock").read_bytes() == lock_before, "the refused run changed dvc.lock"
-    release.touch()
     _, err = first.communicate(timeout=120)
     assert first.returncode == 0, err
     assert (work / "held.txt").read_text() == "held\n"

@@ -20,6 +20,7 @@ import numpy.typing as npt
 from pilotcore.aircraft import f16, tables
 from pilotcore.aircraft.params import AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
+from pilotcore.errors import ConfigError
 from pilotcore.units import DEG_PER_RAD, RAD_PER_DEG
 
 FloatArray = npt.NDArray[np.float64]
@@ -95,7 +96,7 @@ def _broadcast(n: int, value: float | npt.ArrayLike, name: str) -> FloatArray:
     if arr.ndim == 0:
         return np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name}: expected a scalar or {n} values, got shape {arr.shape}")
+        raise ConfigError(f"{name}: expected a scalar or {n} values, got shape {arr.shape}")
     return arr
 
 
@@ -301,14 +302,14 @@ def trim(
         params.g_fps2,
     )
     if np.any(cond.vt <= 0.0) or not np.all(np.isfinite(cond.vt)):
-        raise ValueError("vt_fps: every airspeed must be a finite number > 0")
+        raise ConfigError("vt_fps: every airspeed must be a finite number > 0")
     if not np.all(np.isfinite(cond.h)):
-        raise ValueError("h_ft: every altitude must be finite")
+        raise ConfigError("h_ft: every altitude must be finite")
     p = f16.params_matrix(params.as_vector(), n)
     if xcg_cbar is not None:
         xcg = _broadcast(n, xcg_cbar, "xcg_cbar")
         if np.any((xcg <= 0.0) | (xcg >= 1.0)):
-            raise ValueError("xcg_cbar: must lie on the chord (0 < xcg < 1)")
+            raise ConfigError("xcg_cbar: must lie on the chord (0 < xcg < 1)")
         p[:, ParamIndex.XCG_CBAR] = xcg
     z = _initial_guess(cond, p, 0.0)
     residual = np.full(n, np.inf)

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.data.schema import ObsIndex
+from pilotcore.errors import ConfigError
 from pilotcore.units import DEG_PER_RAD
 
 FloatArray = npt.NDArray[np.float64]
@@ -115,7 +116,7 @@ def get(maneuver_id: str) -> Maneuver:
     try:
         return MANEUVERS[maneuver_id]
     except KeyError:
-        raise ValueError(f"unknown maneuver '{maneuver_id}'; known: {', '.join(MANEUVERS)}") from None
+        raise ConfigError(f"unknown maneuver '{maneuver_id}'; known: {', '.join(MANEUVERS)}") from None
 
 
 def wrap_deg(angle: FloatArray | float) -> FloatArray | float:
