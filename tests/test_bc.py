@@ -212,3 +212,23 @@ def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tu
     other = dataclasses.replace(config, learning_rate=1e-3, epochs=1)
     key = checkpoint_store.run_key([dataclasses.asdict(other), "bc split_s", TINY.__dict__])
     assert checkpoint_store.load(ckpt, key, "bc split_s") is None
+
+
+def test_training_device_follows_pilot_device(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PILOT_DEVICE", raising=False)
+    assert bc.training_device().type == ("cuda" if torch.cuda.is_available() else "cpu")
+    monkeypatch.setenv("PILOT_DEVICE", "cpu")
+    assert bc.training_device() == torch.device("cpu")
+    monkeypatch.setenv("PILOT_DEVICE", "tpu-please")
+    with pytest.raises(PilotcoreError, match="PILOT_DEVICE: 'tpu-please' is not a torch device"):
+        bc.training_device()
+    if not torch.cuda.is_available():
+        monkeypatch.setenv("PILOT_DEVICE", "cuda")
+        with pytest.raises(PilotcoreError, match="torch sees no GPU"):
+            bc.training_device()
+
+
+def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> None:
+    model, card = bc.train_policy(lake[0], "split_s", dataclasses.replace(_config(), epochs=1))
+    assert {p.device.type for p in model.parameters()} == {"cpu"}
+    assert card["training"]["device"] == str(bc.training_device())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import shutil
 import sys
 import time
@@ -22,6 +23,7 @@ import numpy.typing as npt
 import polars as pl
 import torch
 
+from pilotcore.errors import ConfigError
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.policy import (
     N_FEATURES,
@@ -110,8 +112,23 @@ def make_windows(tables: dict[str, FloatArray], ids: list[str], window: int) -> 
     return Windows(np.concatenate(inputs), np.concatenate(targets), owners)
 
 
+def training_device() -> torch.device:
+    """Where :func:`fit` trains: ``PILOT_DEVICE`` (``cpu``, ``cuda``, ``cuda:1``) or, when it is unset, the
+    first GPU torch sees, else the CPU. The trained model always comes back on the CPU (rollouts run there)."""
+    name = os.environ.get("PILOT_DEVICE", "").strip()
+    if not name:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"PILOT_DEVICE: '{name}' is not a torch device (cpu, cuda, cuda:0)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"PILOT_DEVICE: '{name}' asked for, but torch sees no GPU on this machine")
+    return device
+
+
 def _loss(model: CompositeLSTMPolicy, x: torch.Tensor, y: torch.Tensor, weight: float, bf16: bool) -> torch.Tensor:
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
         commands, reconstruction = model(x)
     prediction = torch.mean((commands.float() - y) ** 2)
     return prediction + weight * torch.mean((reconstruction.float() - x) ** 2)
@@ -121,11 +138,13 @@ def evaluate_loss(model: CompositeLSTMPolicy, windows: Windows, config: BCConfig
     if not len(windows.inputs):
         return float("nan")
     model.eval()
+    device = next(model.parameters()).device
     total = 0.0
     with torch.no_grad():
         for start in range(0, len(windows.inputs), 1024):
-            x = model.normalise(torch.as_tensor(windows.inputs[start : start + 1024], dtype=torch.float32))
-            y = torch.as_tensor(windows.targets[start : start + 1024], dtype=torch.float32)
+            x = model.normalise(torch.as_tensor(windows.inputs[start : start + 1024], dtype=torch.float32,
+                                                device=device))
+            y = torch.as_tensor(windows.targets[start : start + 1024], dtype=torch.float32, device=device)
             total += float(_loss(model, x, y, config.reconstruction_weight, config.bf16)) * len(x)
     return total / len(windows.inputs)
 
@@ -139,10 +158,12 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
     """
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
+    device = training_device()
+    model.to(device)
     rng = np.random.default_rng(config.seed)
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
-    x_all = model.normalise(torch.as_tensor(train.inputs, dtype=torch.float32))
-    y_all = torch.as_tensor(train.targets, dtype=torch.float32)
+    x_all = model.normalise(torch.as_tensor(train.inputs, dtype=torch.float32, device=device))
+    y_all = torch.as_tensor(train.targets, dtype=torch.float32, device=device)
     best, best_state, stale, history, seconds_before = float("inf"), None, 0, [], 0.0
     finished = False
     key = checkpoint_store.run_key([dataclasses.asdict(config), label, model.arch.__dict__], train.inputs,
@@ -159,7 +180,7 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
     start = time.perf_counter()
     for epoch in range(len(history), 0 if finished else config.epochs):
         model.train()
-        order = torch.as_tensor(rng.permutation(len(x_all)))
+        order = torch.as_tensor(rng.permutation(len(x_all)), device=device)
         running = 0.0
         for b in range(0, len(order), config.batch_size):
             idx = order[b : b + config.batch_size]
@@ -188,9 +209,10 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
             break
     if best_state is not None:
         model.load_state_dict(best_state)
+    model.to("cpu")
     seconds = seconds_before + time.perf_counter() - start
     return {"history": history, "best_validation_loss": best, "epochs_run": len(history), "train_seconds": seconds,
-            "windows_per_s": len(x_all) * len(history) / max(seconds, 1e-9)}
+            "windows_per_s": len(x_all) * len(history) / max(seconds, 1e-9), "device": str(device)}
 
 
 def normaliser(train: Windows) -> tuple[FloatArray, FloatArray]:
