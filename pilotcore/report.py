@@ -105,10 +105,12 @@ def adapt_table(ad: dict[str, Any]) -> list[str]:
             if row:
                 lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | "
                              f"{_f(row['r_mse'])} | {_f(row['pqr_mse'])} | {_yes(row['completed'])} |")
-    lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s |", "|---|---|---|---|"]
+    lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s | actor kept (step): "
+              "TL+TD3, scratch |", "|---|---|---|---|---|"]
     for maneuver, rows in ad.items():
         lines.append(f"| {maneuver} | {_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} "
-                     f"| {_f(rows.get('steps_per_s'), 3)} |")
+                     f"| {_f(rows.get('steps_per_s'), 3)} | {rows.get('kept_actor_of_step', '')}, "
+                     f"{rows.get('scratch_kept_actor_of_step', '')} |")
     lines += ["", "Weight sweep (fraction of the target's gross weight added; inertias scaled alike):", "",
               "| maneuver | policy | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
               "|---|---|" + "---|" * 5]

@@ -186,6 +186,10 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert [e["timesteps"] for e in evaluations] == [0, 100, 200, 200]  # start, every 100, end
     best = max(evaluations, key=lambda e: e["eval_reward"])
     assert rows["kept_actor_of_step"] == best["timesteps"]
+    scratch_card = json.loads((tmp_path / "models" / "adapt_scratch" / "split_s" / "card.json").read_text())
+    scratch_best = max(scratch_card["evaluations"], key=lambda e: e["eval_reward"])
+    assert rows["scratch_kept_actor_of_step"] == scratch_card["kept_actor_of_step"] == scratch_best["timesteps"]
+    assert scratch_card["evaluations"] != evaluations, "the scratch card repeats the TL+TD3 run's evaluations"
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
     controller, card = adapt.residual_controller(directory, reference)

@@ -90,10 +90,12 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
         lambda: ManeuverTrackingEnv(plane, reference, [point], None, scratch_config.env), scratch_config,
         f"td3-scratch {maneuver_id}", at("td3_scratch"), depends)
     scratch_curve = scratch_curves["episodes"]
+    scratch_kept = max(scratch_curves["evaluations"], key=lambda e: e["eval_reward"])["timesteps"]
     residual.save_residual(scratch, models / "adapt_scratch" / maneuver_id,
                            {**card, "stage": "adapt_scratch", "base": None,
                             "env": dataclasses.asdict(scratch_config.env), "train_seconds": scratch_seconds,
-                            "episodes": len(scratch_curve)})
+                            "steps_per_s": config.timesteps / scratch_seconds, "episodes": len(scratch_curve),
+                            "evaluations": scratch_curves["evaluations"], "kept_actor_of_step": scratch_kept})
 
     actor, _ = residual.load_residual(models / "adapt" / maneuver_id)
     scratch_actor, _ = residual.load_residual(models / "adapt_scratch" / maneuver_id)
@@ -126,6 +128,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
                           "pqr_mse": run.metrics["pqr_mse"], "terminated_reason": run.terminated_reason or None})
     return {"rows": rows, "curve": curve, "scratch_curve": scratch_curve, "weight_sweep": sweep, "runs": runs,
             "evaluations": curves["evaluations"], "kept_actor_of_step": card["kept_actor_of_step"],
+            "scratch_kept_actor_of_step": scratch_kept,
             "train_seconds": seconds, "steps_per_s": config.timesteps / seconds, "scratch_seconds": scratch_seconds}
 
 
@@ -214,6 +217,7 @@ def run_stage(project: Any, tl_models: Path, references: Path, models: Path, met
                       for name, row in r["rows"].items()},
                    "train_seconds": r["train_seconds"], "steps_per_s": r["steps_per_s"],
                    "kept_actor_of_step": r["kept_actor_of_step"],
+                   "scratch_kept_actor_of_step": r["scratch_kept_actor_of_step"],
                    "tl_td3_vs_tl_nominal": r["rows"]["tl_td3"]["pqr_mse"] / r["rows"]["tl_nominal_target"]["pqr_mse"],
                    "weight_sweep": {f"{w['policy']}_{100 * w['weight_increase']:g}pct": {
                        "completed": w["completed"], "pqr_mse": w["pqr_mse"]} for w in r["weight_sweep"]}}
