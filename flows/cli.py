@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import typer
 
+from flows import quiet_input_error_tracebacks
 from pilotcore.errors import PilotcoreError
 
 app = typer.Typer(help="pilotcore: pilot models for agile aircraft.", no_args_is_help=True)
@@ -378,6 +379,8 @@ def sweep_command(
     """Stage ``sweep``: the NDI expert replicates every demo over the trim grid (a Prefect flow)."""
     from flows.sweep import run
 
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
+
     metrics = run(params, references, out_dir, metrics_out, report, recording)
     if as_json:
         _print_json(metrics)
@@ -581,6 +584,8 @@ def bc_command(
     from flows.bc import bc_flow
     from pilotcore.config import load_params
 
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
+
     load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
     metrics = bc_flow(params, lake, references, models, metrics_out, recording, reports)
     if as_json:
@@ -644,6 +649,8 @@ def cdagger_command(
     from flows.cdagger import cdagger_flow
     from pilotcore.config import load_params
 
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
+
     load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
     summary = cdagger_flow(params, bc_models, lake, references, data, models, metrics_out, method, recordings, reports)
     if as_json:
@@ -681,6 +688,8 @@ def tl_command(
                                  f"{project.tl.source_stage} stage first)")
     from flows.tl import tl_flow
 
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
+
     result = tl_flow(params, source, demos, references, models, metrics_out, recording, reports)
     if as_json:
         _print_json(result)
@@ -717,6 +726,8 @@ def adapt_command(
             raise PilotcoreError(f"--tl-models: no {maneuver} policy in {tl_models} (run the tl stage first)")
     from flows.adapt import adapt_flow
 
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
+
     result = adapt_flow(params, tl_models, references, models, metrics_out, recording, reports, plots)
     if as_json:
         _print_json(result)
@@ -739,6 +750,8 @@ def serve_command(
         raise PilotcoreError("PREFECT_API_URL: not set; start a server (prefect server start --host 127.0.0.1) "
                              "and point PREFECT_API_URL at it, or use infra/with-prefect-server pilot serve")
     from flows.deploy import main as serve_deployments
+
+    quiet_input_error_tracebacks()  # after Prefect's import set up logging
 
     serve_deployments(str(repo.resolve()))
 
