@@ -7,11 +7,8 @@ from typing import Any
 
 from prefect import flow, task
 
-from flows import quiet_input_error_tracebacks
 from pilotcore.config import load_params
 from pilotcore.learn import bc
-
-quiet_input_error_tracebacks()
 
 
 @task

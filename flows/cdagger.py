@@ -13,12 +13,9 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
-from flows import quiet_input_error_tracebacks
 from pilotcore.config import load_params
 from pilotcore.data.io import write_json
 from pilotcore.learn import cdagger
-
-quiet_input_error_tracebacks()
 
 _NOT_METRICS = ("search", "training", "completion_reasons", "envelope", "rollouts")
 

@@ -30,10 +30,6 @@ from prefect import flow, get_run_logger, serve
 from prefect.events import DeploymentEventTrigger, emit_event
 from prefect.variables import Variable
 
-from flows import quiet_input_error_tracebacks
-
-quiet_input_error_tracebacks()
-
 EVENT = "pilotcore.parameters.changed"
 VARIABLE = "pilotcore-watch-hash"
 WATCHED_MODELS = ("models/tl", "models/cdagger")

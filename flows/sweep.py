@@ -20,13 +20,10 @@ from prefect import flow, task
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows import quiet_input_error_tracebacks
 from pilotcore.config import ProjectParams, load_params
 from pilotcore.evaluate.rollout import Rollout
 from pilotcore.learn import sweep
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
-
-quiet_input_error_tracebacks()
 
 
 @task(retries=2, retry_delay_seconds=1)

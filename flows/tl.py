@@ -7,11 +7,8 @@ from typing import Any
 
 from prefect import flow, get_run_logger
 
-from flows import quiet_input_error_tracebacks
 from pilotcore.config import load_params
 from pilotcore.learn import transfer
-
-quiet_input_error_tracebacks()
 
 
 @flow(name="tl", log_prints=True)
