@@ -58,6 +58,13 @@ def _friendly_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def _require_policies(option: str, folder: Path, maneuvers: tuple[str, ...], stage: str) -> None:
+    """Refuse a stage whose input policies are missing before any flow starts."""
+    for maneuver in maneuvers:
+        if not (folder / maneuver / "card.json").exists():
+            raise PilotcoreError(f"{option}: no {maneuver} policy in {folder} (run the {stage} stage first)")
+
+
 def _print_json(payload: Any) -> None:
     typer.echo(json.dumps(payload, indent=2, sort_keys=True, default=_json_default))
 
@@ -682,10 +689,7 @@ def tl_command(
 
     project = load_params(params)
     source = source_models or Path("models") / project.tl.source_stage
-    for maneuver in project.sweep.maneuvers:
-        if not (source / maneuver / "card.json").exists():
-            raise PilotcoreError(f"--source-models: no {maneuver} policy in {source} (run the "
-                                 f"{project.tl.source_stage} stage first)")
+    _require_policies("--source-models", source, project.sweep.maneuvers, project.tl.source_stage)
     from flows.tl import tl_flow
 
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
@@ -721,9 +725,7 @@ def adapt_command(
     from pilotcore.config import load_params
 
     project = load_params(params)
-    for maneuver in project.sweep.maneuvers:
-        if not (tl_models / maneuver / "card.json").exists():
-            raise PilotcoreError(f"--tl-models: no {maneuver} policy in {tl_models} (run the tl stage first)")
+    _require_policies("--tl-models", tl_models, project.sweep.maneuvers, "tl")
     from flows.adapt import adapt_flow
 
     quiet_input_error_tracebacks()  # after Prefect's import set up logging

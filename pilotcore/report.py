@@ -65,6 +65,11 @@ def dagger_comparison(cd: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def _mse_cells(row: dict[str, Any]) -> str:
+    """P, Q, R and PQR-MSE cells of one evaluation record."""
+    return " | ".join(_f(row[key]) for key in ("p_mse", "q_mse", "r_mse", "pqr_mse"))
+
+
 def tl_table(tl: dict[str, Any]) -> list[str]:
     lines = ["### Transfer learning to the target from one demo (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
              "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes |",
@@ -74,8 +79,7 @@ def tl_table(tl: dict[str, Any]) -> list[str]:
             row = rows.get(name)
             if row:
                 published = paper.TRANSFER[maneuver]["pqr_mse"] if name == "tl" else None
-                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | "
-                             f"{_f(row['r_mse'])} | {_f(row['pqr_mse'])} | {_f(published)} | "
+                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | {_f(published)} | "
                              f"{_yes(row['completed'])} |")
     lines += ["", "TL on heavier targets (weight added as a fraction of the gross weight, inertias alike; +20 % is "
               "the updated target):", "", "| maneuver | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
@@ -103,8 +107,8 @@ def adapt_table(ad: dict[str, Any]) -> list[str]:
         for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
             row = rows.get(name)
             if row:
-                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | "
-                             f"{_f(row['r_mse'])} | {_f(row['pqr_mse'])} | {_yes(row['completed'])} |")
+                lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | "
+                             f"{_yes(row['completed'])} |")
     lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s | actor kept (step): "
               "TL+TD3, scratch |", "|---|---|---|---|---|"]
     for maneuver, rows in ad.items():
