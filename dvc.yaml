@@ -176,9 +176,11 @@ stages:
       - pilotcore/learn/transfer.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/policy.py
+      - pilotcore/learn/cores.py
       - pilotcore/evaluate
       - pilotcore/aircraft
       - flows/tl.py
+      - flows/__init__.py
     params:
       - tl
       - bc
@@ -213,8 +215,10 @@ stages:
       - pilotcore/learn/policy.py
       - pilotcore/evaluate
       - pilotcore/aircraft
+      - pilotcore/learn/cores.py
       - pilotcore/control/ndi.py
       - flows/adapt.py
+      - flows/__init__.py
     params:
       - adapt
       - evaluate

@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import logging
+import os
+from typing import TYPE_CHECKING, Any
+
+from pilotcore.errors import ConfigError
+
+if TYPE_CHECKING:
+    from prefect.task_runners import TaskRunner
 
 
 class _ShortInputErrors(logging.Formatter):
@@ -27,3 +34,28 @@ def quiet_input_error_tracebacks() -> None:
     for handler in logging.getLogger().handlers:
         if not isinstance(handler.formatter, _ShortInputErrors):
             handler.setFormatter(_ShortInputErrors(handler.formatter or logging.Formatter()))
+
+
+def _share_cores(workers: int) -> None:
+    """Worker initializer: torch threads per process, so ``workers`` processes do not oversubscribe the cores
+    (OpenMP threads that outnumber the cores slow down every small torch call)."""
+    import torch
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    os.environ["PILOT_TORCH_THREADS"] = str(threads)
+    torch.set_num_threads(threads)
+
+
+def maneuver_task_runner(tasks: int) -> TaskRunner[Any]:
+    """Where a stage's per-maneuver tasks (at most ``tasks`` at once) run: one process each, at most one per
+    core (maneuvers are independent, and a maneuver's rollouts and TD3 loop are single-threaded Python most of
+    the time). ``PILOT_WORKERS`` sets the count; 1 runs them one after another in the flow's own process."""
+    from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
+
+    text = os.environ.get("PILOT_WORKERS", "").strip()
+    if text and not text.isdigit():
+        raise ConfigError(f"PILOT_WORKERS: expected a whole number of processes, got '{text}'")
+    workers = int(text) if text else min(tasks, os.cpu_count() or 1)
+    if workers <= 1:
+        return ThreadPoolTaskRunner(max_workers=1)
+    return ProcessPoolTaskRunner(max_workers=workers, initializer=_share_cores, initargs=(workers,))

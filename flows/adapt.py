@@ -1,25 +1,36 @@
-"""The ``adapt`` flow: residual TD3 on the updated target, per maneuver, with its baselines."""
+"""The ``adapt`` flow: residual TD3 on the updated target, per maneuver a Prefect task (side by side, one
+process each: :func:`flows.maneuver_task_runner`), with its baselines; then the stage's outputs."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, get_run_logger
+from prefect import flow, get_run_logger, task
 
+from flows import maneuver_task_runner
+from pilotcore import maneuvers
 from pilotcore.config import load_params
 from pilotcore.learn import adapt
 
 
-@flow(name="adapt", log_prints=True)
+@task
+def adapt_maneuver(params: Path, maneuver: str, tl_models: Path, references: Path, models: Path) -> dict[str, Any]:
+    result = adapt.adapt_maneuver(load_params(params), maneuver, tl_models, references, models, adapt.CHECKPOINTS)
+    logger = get_run_logger()
+    for name, row in result["rows"].items():
+        logger.info("%s %s on %s: PQR-MSE %.5f, completed %s %s", maneuver, name, row["aircraft"],
+                    row["pqr_mse"], row["completed"], row["terminated_reason"] or "")
+    return result
+
+
+@flow(name="adapt", task_runner=maneuver_task_runner(len(maneuvers.MANEUVERS)), log_prints=True)
 def adapt_flow(params: Path, tl_models: Path, references: Path, models: Path, metrics: Path, recording: Path,
                reports: Path, plots: Path) -> dict[str, Any]:
     project = load_params(params)
-    result = adapt.run_stage(project, tl_models, references, models, metrics, recording, reports, plots)
-    logger = get_run_logger()
-    for maneuver, rows in result.items():
-        for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
-            row = rows[name]
-            logger.info("%s %s on %s: PQR-MSE %.5f, completed %s %s", maneuver, name, row["aircraft"],
-                        row["pqr_mse"], row["completed"], row["terminated_reason"] or "")
+    futures = {m: adapt_maneuver.submit(params, m, tl_models, references, models) for m in project.sweep.maneuvers}
+    result = adapt.write_stage(project, {m: future.result() for m, future in futures.items()}, metrics, recording,
+                               reports, plots)
+    shutil.rmtree(adapt.CHECKPOINTS, ignore_errors=True)
     return result

@@ -1,25 +1,36 @@
-"""The ``tl`` flow: transfer learning to the target from one demonstration, per maneuver a Prefect task."""
+"""The ``tl`` flow: transfer learning to the target from one demonstration, per maneuver a Prefect task (side by
+side, one process each: :func:`flows.maneuver_task_runner`); then the stage's outputs."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, get_run_logger
+from prefect import flow, get_run_logger, task
 
+from flows import maneuver_task_runner
+from pilotcore import maneuvers
 from pilotcore.config import load_params
 from pilotcore.learn import transfer
 
 
-@flow(name="tl", log_prints=True)
+@task
+def transfer_maneuver(params: Path, maneuver: str, source_models: Path, demos: Path, references: Path,
+                      models: Path) -> dict[str, Any]:
+    result = transfer.transfer_maneuver(load_params(params), maneuver, source_models / maneuver, demos, references,
+                                        models)
+    logger = get_run_logger()
+    for name in ("zero_shot", "scratch", "tl"):
+        row = result["rows"][name]
+        logger.info("%s %s: PQR-MSE %.5f on %s, completed %s %s", maneuver, name, row["pqr_mse"],
+                    row["aircraft"], row["completed"], row["terminated_reason"] or "")
+    return result
+
+
+@flow(name="tl", task_runner=maneuver_task_runner(len(maneuvers.MANEUVERS)), log_prints=True)
 def tl_flow(params: Path, source_models: Path, demos: Path, references: Path, models: Path, metrics: Path,
             recording: Path, reports: Path) -> dict[str, Any]:
     project = load_params(params)
-    result = transfer.run_stage(project, source_models, demos, references, models, metrics, recording, reports)
-    logger = get_run_logger()
-    for maneuver, rows in result.items():
-        for name in ("zero_shot", "scratch", "tl"):
-            row = rows[name]
-            logger.info("%s %s: PQR-MSE %.5f on %s, completed %s %s", maneuver, name, row["pqr_mse"],
-                        row["aircraft"], row["completed"], row["terminated_reason"] or "")
-    return result
+    futures = {m: transfer_maneuver.submit(params, m, source_models, demos, references, models)
+               for m in project.sweep.maneuvers}
+    return transfer.write_stage({m: future.result() for m, future in futures.items()}, metrics, recording, reports)

@@ -14,6 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from pilotcore.learn import residual
+from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
+
+CHECKPOINTS = CHECKPOINT_ROOT / "adapt"
+"""Where the stage's TD3 training checkpoints live until its outputs are written."""
 
 
 def residual_controller(directory: Path, reference: Any) -> Any:
@@ -196,16 +200,26 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
 
 
 def run_stage(project: Any, tl_models: Path, references: Path, models: Path, metrics_path: Path, recording: Path,
-              reports: Path, plots: Path, checkpoints: Path = Path(".checkpoints") / "adapt") -> dict[str, Any]:
-    """Every maneuver, then recordings, metrics and reports. TD3 training checkpoints under ``checkpoints``
-    (a killed stage resumes each training run where it stopped); the folder goes once the outputs exist."""
+              reports: Path, plots: Path, checkpoints: Path = CHECKPOINTS) -> dict[str, Any]:
+    """Every maneuver in turn, then recordings, metrics and reports. TD3 training checkpoints under
+    ``checkpoints`` (a killed stage resumes each training run where it stopped); the folder goes once the
+    outputs exist. The ``adapt`` flow runs the same two steps with the maneuvers side by side."""
     import shutil
-
-    from pilotcore.data.io import write_json
-    from pilotcore.record import write_curves, write_recording
 
     results = {m: adapt_maneuver(project, m, tl_models, references, models, checkpoints)
                for m in project.sweep.maneuvers}
+    metrics = write_stage(project, results, metrics_path, recording, reports, plots)
+    shutil.rmtree(checkpoints, ignore_errors=True)
+    return metrics
+
+
+def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: Path, recording: Path,
+                reports: Path, plots: Path) -> dict[str, Any]:
+    """The stage's outputs from every maneuver's :func:`adapt_maneuver` result: the Rerun recordings of all
+    rollouts and of the training curves, ``metrics/adapt.json``, the report and the plots."""
+    from pilotcore.data.io import write_json
+    from pilotcore.record import write_curves, write_recording
+
     write_recording(recording, "adapt", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
                                          for m, r in results.items() for name, run in r["runs"].items()])
     write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training",
@@ -224,6 +238,5 @@ def run_stage(project: Any, tl_models: Path, references: Path, models: Path, met
                for m, r in results.items()}
     write_json(metrics, metrics_path)
     write_reports(results, project, reports, plots)
-    shutil.rmtree(checkpoints, ignore_errors=True)
     return metrics
 

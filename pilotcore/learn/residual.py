@@ -39,6 +39,7 @@ from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn import checkpoint as checkpoint_store
+from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.env import COMMAND_HIGH, COMMAND_LOW, N_OBSERVATIONS, EnvConfig, observation_vector
 from pilotcore.learn.policy import load_verified_state
 
@@ -268,7 +269,7 @@ class CurveCallback(BaseCallback):
 
 def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     torch.manual_seed(config.seed)
-    torch.set_num_threads(config.threads)
+    torch.set_num_threads(torch_threads(config.threads))
     noise = DecayingOUNoise(4, config.noise_std, config.noise_theta, config.env.period_s, config.noise_decay,
                             config.seed)
     model = ResidualTD3("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,

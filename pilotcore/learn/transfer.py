@@ -29,6 +29,7 @@ import torch
 
 from pilotcore.data.schema import ObsIndex
 from pilotcore.learn.bc import Windows, make_windows
+from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.policy import CompositeLSTMPolicy
 
 FloatArray = npt.NDArray[np.float64]
@@ -119,7 +120,7 @@ def fine_tune(model: CompositeLSTMPolicy, train: Windows, validation: Windows, c
     """Freeze the LSTMs and fit the rest with Adam on ``train``, early-stopped on ``validation``; the model ends
     with its best weights. ``cached`` runs the frozen layers once (the fast path); False is the plain path."""
     torch.manual_seed(config.seed)
-    torch.set_num_threads(threads)
+    torch.set_num_threads(torch_threads(threads))
     model.freeze_lstms()
     model.train()
     rng = np.random.default_rng(config.seed)
@@ -233,7 +234,8 @@ def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos:
     lo, span = normaliser(train)
     scratch = CompositeLSTMPolicy(source.arch, lo, span)
     scratch_config = dataclasses.replace(project.bc, epochs=config.scratch_epochs, patience=config.scratch_patience,
-                                         learning_rate=config.scratch_learning_rate, seed=config.seed)
+                                         learning_rate=config.scratch_learning_rate, seed=config.seed,
+                                         threads=torch_threads(project.bc.threads))
     scratch_training = fit(scratch, train, validation, scratch_config, label=f"tl-scratch {maneuver_id}")
     scratch.eval()
 
@@ -326,13 +328,20 @@ def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
 
 def run_stage(project: Any, source_models: Path, demos: Path, references: Path, models: Path, metrics_path: Path,
               recording: Path, reports: Path) -> dict[str, Any]:
-    """Stage ``tl``: per maneuver, TL from ``source_models/<maneuver>`` and its comparisons; metrics, models,
-    one Rerun recording of every flight, the report."""
+    """Stage ``tl``: per maneuver in turn, TL from ``source_models/<maneuver>`` and its comparisons; then metrics,
+    one Rerun recording of every flight, the report (the ``tl`` flow runs the maneuvers side by side)."""
+    results = {m: transfer_maneuver(project, m, source_models / m, demos, references, models)
+               for m in project.sweep.maneuvers}
+    return write_stage(results, metrics_path, recording, reports)
+
+
+def write_stage(results: dict[str, dict[str, Any]], metrics_path: Path, recording: Path,
+                reports: Path) -> dict[str, Any]:
+    """The stage's outputs from every maneuver's :func:`transfer_maneuver` result: the Rerun recording of all
+    rollouts, ``metrics/tl.json`` and the report."""
     from pilotcore.data.io import write_json
     from pilotcore.record import write_recording
 
-    results = {m: transfer_maneuver(project, m, source_models / m, demos, references, models)
-               for m in project.sweep.maneuvers}
     write_recording(recording, "tl", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
                                       for m, r in results.items() for name, run in r["runs"].items()])
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
