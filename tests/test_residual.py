@@ -287,3 +287,29 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
     assert (json.loads((tmp_path / "plain.pt.json").read_text())
             == json.loads((tmp_path / "resumed.pt.json").read_text()))
     assert torch.load(ckpt, weights_only=True)["finished"]
+
+
+def test_the_default_ndi_misses_the_chandelle_on_the_updated_target_and_doubled_gains_complete_it(
+        repo_root: Path, tmp_path: Path) -> None:
+    """How tight the Chandelle's criterion is (README, "Residual TD3"): the NDI built on the source model tracks
+    the updated target to PQR-MSE 5e-4 and misses it (heading 160 deg, bank -22 deg at exit); with its gains
+    doubled it tracks to 1.4e-4 and completes. TL flies at 1.9e-2 there."""
+    from pilotcore.config import source_params
+    from pilotcore.evaluate.rollout import fly_point
+    from pilotcore.learn.sweep import load_reference
+    from pilotcore.maneuvers import CHANDELLE
+
+    project = load_params(repo_root / "params.yaml")
+    write_references([repo_root / "datasets" / "demos" / "chandelle_vt750_h15000.parquet"], tmp_path,
+                     project.references, Limits(sample_dt_s=project.demos.sample_dt_s,
+                                                min_samples=project.demos.min_samples))
+    reference = load_reference(tmp_path / "chandelle_vt750_h15000.parquet")
+    runs = {}
+    for scale in (1.0, 2.0):
+        ndi = dataclasses.replace(project.ndi, **{k: scale * getattr(project.ndi, k) for k in (
+            "kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")})
+        runs[scale] = fly_point(make_aircraft("updated_target", project),
+                                residual.SourceModelNDI(ndi, source_params(project)), reference, CHANDELLE,
+                                project.evaluate, (750.0, 15000.0))
+    assert not runs[1.0].completed and runs[2.0].completed, {s: r.completion_reasons for s, r in runs.items()}
+    assert runs[2.0].metrics["pqr_mse"] < 0.5 * runs[1.0].metrics["pqr_mse"] < 5e-4
