@@ -1,6 +1,7 @@
-# The paper profile: the paper's 7 x 8 trim grid, the paper-sized policy (1.1 M parameters), longer
-# training. Run with `make pipeline-paper` (it swaps this file in for params.yaml, runs dvc repro, and
-# swaps params.yaml back). Everything not set here is as in params.yaml.
+# The paper profile: the paper's 7 x 8 trim grid, the paper-sized policy (1.1 M parameters), training budgets
+# sized to run end to end in about 90 minutes on 2 CPU cores (the paper's own budgets would take hours here).
+# Run with `make pipeline-paper` (it swaps this file in for params.yaml, runs dvc repro, and swaps params.yaml
+# back). A key not set here takes its config dataclass's default, not params.yaml's value.
 aircraft:
   source:
     name: f16
@@ -115,7 +116,9 @@ bc:
     head_hidden:
     - 256
     - 128
-  epochs: 12
+  # Training budgets are sized to the 90-minute goal on 2 CPU cores from measured rates (561 windows/s for this
+  # model with bfloat16 autocast): BC 8 epochs (about 12 min for both maneuvers).
+  epochs: 8
   batch_size: 64
   learning_rate: 0.001
   patience: 3
@@ -124,7 +127,9 @@ bc:
   bf16: true
   threads: 2
 cdagger:
-  iterations: 4
+  # 3 iterations of 3 epochs on at most 8,000 windows each (about 45 s of training per iteration; the gain
+  # search flies 6 x 56 aircraft), for C-DAgger and DAgger alike.
+  iterations: 3
   epsilon_pqr_rps: 0.001
   gain_candidates:
   - 0.1
@@ -134,8 +139,8 @@ cdagger:
   - 0.75
   - 1.0
   rate_floor_rps: 0.05
-  epochs_per_iteration: 20
-  max_train_windows: 20000
+  epochs_per_iteration: 3
+  max_train_windows: 8000
   learning_rate: 0.0005
   dagger_beta: 0.5
   seed: 0
@@ -170,8 +175,9 @@ tl:
   patience: 200
   validation_fraction: 0.15
   scratch_learning_rate: 0.002
-  scratch_epochs: 300
-  scratch_patience: 30
+  # From scratch the whole 1.1 M-parameter model trains (about 1 s per epoch of the one demo): 60 epochs.
+  scratch_epochs: 60
+  scratch_patience: 15
   weight_sweep:
   - 0.0
   - 0.1
@@ -185,8 +191,14 @@ adapt:
     c_rl: 0.1
     pqr_deviation_limit_rps: 1.0
     period_s: 0.05
-  timesteps: 150000
-  learning_rate: 0.001
+  # The paper trains 1-2 hours per maneuver; 20,000 steps (about 5 min per run with this base policy in the
+  # loop, the maneuvers side by side) keep the stage near 15 min. Critic-only updates first, as in the quick
+  # profile (without them the residual left zero and never beat TL, measured there).
+  timesteps: 20000
+  warmup_steps: 1000
+  critic_only_updates: 8000
+  eval_every: 4000
+  learning_rate: 0.0001
   gamma: 0.99
   batch_size: 128
   tau: 0.05

@@ -51,6 +51,15 @@ def test_project_params_yaml_is_valid(repo_root: Path) -> None:
     assert len(project.sweep.grid.points()) == len(project.sweep.grid.vt_fps) * len(project.sweep.grid.h_ft)
 
 
+def test_paper_profile_is_valid_and_is_the_papers_grid_and_model(repo_root: Path) -> None:
+    from pilotcore.learn.policy import PolicyArchitecture
+
+    project = load_params(repo_root / "params-paper.yaml")
+    assert len(project.sweep.grid.points()) == 56  # 7 airspeeds x 8 altitudes, as the paper's Step 0
+    assert project.bc.architecture == PolicyArchitecture()  # the paper-sized composite autoencoder
+    assert project.adapt.env.c_rl == 0.1 and project.tl.epochs == 2000 and project.tl.learning_rate == 5e-5
+
+
 @pytest.mark.parametrize(
     ("payload", "message"),
     [
