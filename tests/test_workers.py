@@ -7,6 +7,9 @@ That the parallel stages write what the one-process stages wrote is measured on 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -62,3 +65,12 @@ def test_a_bad_worker_count_is_one_clear_error(monkeypatch) -> None:  # type: ig
     monkeypatch.setenv("PILOT_WORKERS", "two")
     with pytest.raises(ConfigError, match="PILOT_WORKERS: expected a whole number of processes, got 'two'"):
         maneuver_task_runner(2)
+
+
+def test_a_bad_worker_count_stops_a_stage_command_in_one_line(tmp_path: Path) -> None:
+    pilot = Path(sys.executable).with_name("pilot")
+    run = subprocess.run([str(pilot), "adapt"], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PILOT_WORKERS": "two"})
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines() == [
+        "error: PILOT_WORKERS: expected a whole number of processes, got 'two'"], run.stderr
