@@ -67,10 +67,18 @@ def test_a_bad_worker_count_is_one_clear_error(monkeypatch) -> None:  # type: ig
         maneuver_task_runner(2)
 
 
-def test_a_bad_worker_count_stops_a_stage_command_in_one_line(tmp_path: Path) -> None:
+def test_a_bad_worker_count_stops_a_stage_command_in_one_line(repo_root: Path, tmp_path: Path) -> None:
+    for maneuver in ("split_s", "chandelle"):  # past the command's input check; nothing here could be flown
+        (tmp_path / "tl" / maneuver).mkdir(parents=True)
+        (tmp_path / "tl" / maneuver / "card.json").write_text("{}")
     pilot = Path(sys.executable).with_name("pilot")
-    run = subprocess.run([str(pilot), "adapt"], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    run = subprocess.run([str(pilot), "adapt", "--params", str(repo_root / "params.yaml"), "--tl-models",
+                          str(tmp_path / "tl"), "--references", str(tmp_path / "references"), "--models",
+                          str(tmp_path / "models"), "--metrics", str(tmp_path / "adapt.json"), "--recording",
+                          str(tmp_path / "adapt.rrd"), "--reports", str(tmp_path / "reports"), "--plots",
+                          str(tmp_path / "plots")], cwd=tmp_path, capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PILOT_WORKERS": "two"})
     assert run.returncode == 2, run.stderr
     assert run.stderr.strip().splitlines() == [
         "error: PILOT_WORKERS: expected a whole number of processes, got 'two'"], run.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tl"], "the refused stage wrote something"
