@@ -73,6 +73,7 @@ stages:
       - data/references
       - pilotcore/learn/bc.py
       - pilotcore/learn/policy.py
+      - pilotcore/learn/cores.py
       - pilotcore/evaluate
       - pilotcore/aircraft
       - pilotcore/control
@@ -104,10 +105,13 @@ stages:
       - data/references
       - pilotcore/learn/cdagger.py
       - pilotcore/learn/bc.py
+      - pilotcore/learn/policy.py
+      - pilotcore/learn/cores.py
       - pilotcore/evaluate
       - pilotcore/aircraft
       - pilotcore/control
       - flows/cdagger.py
+      - flows/__init__.py
     params:
       - cdagger
       - bc
@@ -139,10 +143,13 @@ stages:
       - data/references
       - pilotcore/learn/cdagger.py
       - pilotcore/learn/bc.py
+      - pilotcore/learn/policy.py
+      - pilotcore/learn/cores.py
       - pilotcore/evaluate
       - pilotcore/aircraft
       - pilotcore/control
       - flows/cdagger.py
+      - flows/__init__.py
     params:
       - cdagger
       - bc

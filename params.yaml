@@ -119,8 +119,9 @@ cdagger:
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05
   epochs_per_iteration: 20
-  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all).
-  max_train_windows: 6000
+  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). 3,000 (and
+  # adapt.timesteps 8,000) keep `make pipeline` under 10 min on 2 cores; 6,000 and 12,000 took 14 min (README).
+  max_train_windows: 3000
   learning_rate: 0.0005
   # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).
   dagger_beta: 0.5
@@ -161,13 +162,13 @@ adapt:
     c_rl: 0.1
     pqr_deviation_limit_rps: 1.0
     period_s: 0.05
-  timesteps: 12000
+  timesteps: 8000
   # The first warmup_steps only fill the replay buffer, flown by TL + the zero residual + noise (no random
   # actions); every eval_every steps one deterministic episode, the best actor is kept (step 0 = TL alone).
   warmup_steps: 1000
   # The critic learns alone first (the residual stays 0): without this the actor left zero within 2,000 steps
   # and never scored better again (measured).
-  critic_only_updates: 8000
+  critic_only_updates: 4000
   eval_every: 2000
   learning_rate: 0.0001
   gamma: 0.99

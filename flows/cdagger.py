@@ -1,5 +1,5 @@
 """The ``cdagger`` flow: Confidence-DAgger (or the plain-DAgger baseline) per maneuver, each maneuver's
-iterations a Prefect task.
+iterations a Prefect task (side by side, one process each: :func:`flows.maneuver_task_runner`).
 
 An iteration's outputs (its data partition and model directory, whose card records a hash of the iteration's
 inputs: the parent model's weights, the data, the parameters, the code) are its persisted result: a re-run after
@@ -13,6 +13,8 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
+from flows import maneuver_task_runner
+from pilotcore import maneuvers
 from pilotcore.config import load_params
 from pilotcore.data.io import write_json
 from pilotcore.learn import cdagger
@@ -33,13 +35,14 @@ def run_maneuver(params: Path, maneuver: str, bc_models: Path, lake: Path, refer
     return result
 
 
-@flow(name="cdagger", log_prints=True)
+@flow(name="cdagger", task_runner=maneuver_task_runner(len(maneuvers.MANEUVERS)), log_prints=True)
 def cdagger_flow(params: Path, bc_models: Path, lake: Path, references: Path, data: Path, models: Path,
                  metrics: Path, method: str = "cdagger", recordings: Path | None = None,
                  reports: Path | None = None) -> dict[str, Any]:
     project = load_params(params)
-    results = {m: run_maneuver(params, m, bc_models, lake, references, data, models, method, recordings)
+    futures = {m: run_maneuver.submit(params, m, bc_models, lake, references, data, models, method, recordings)
                for m in project.sweep.maneuvers}
+    results = {m: future.result() for m, future in futures.items()}
     summary = {m: {**{f"it{h['iteration']}" if h["iteration"] else "bc": {
         k: v for k, v in h.items() if k not in _NOT_METRICS} for h in r["history"]},
         "final": {k: v for k, v in r["final"].items() if k not in _NOT_METRICS}} for m, r in results.items()}

@@ -202,3 +202,32 @@ def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, 
     metrics = json.loads((tmp_path / "metrics.json").read_text())["chandelle"]
     _, final_card = load_model(tmp_path / "models" / "chandelle")
     assert final_card["selected_iteration"] == metrics["final"]["iteration"]
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: no worker process to compare with")
+@pytest.mark.usefixtures("prefect_harness")
+def test_worker_process_and_flow_process_train_the_same_weights(setup, tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The flow's maneuver task in a worker process (torch on cores / workers threads) and in the flow's own
+    process (``bc.threads: 2``) give the same bits: inference always runs on one thread
+    (``pilotcore.learn.cores.one_thread``), and training is the same on one and two threads."""
+    from flows import maneuver_task_runner
+    from flows.cdagger import cdagger_flow
+
+    _, out, refs = setup
+    raw = yaml.safe_load((out / "params.yaml").read_text())
+    raw["bc"]["threads"] = 2
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    monkeypatch.delenv("PILOT_WORKERS", raising=False)
+    for name, workers in (("in_turn", 1), ("worker", 2)):
+        run = cdagger_flow.with_options(task_runner=maneuver_task_runner(workers))
+        run(params, out / "bc", out / "lake", refs, tmp_path / name / "data", tmp_path / name / "models",
+            tmp_path / name / "metrics.json")
+    for k in (1, 2):
+        a, _ = load_model(tmp_path / "in_turn" / "models" / "chandelle" / f"iter_{k}")
+        b, _ = load_model(tmp_path / "worker" / "models" / "chandelle" / f"iter_{k}")
+        for (key, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+            assert torch.equal(x, y), f"iteration {k}: {key}"
+    assert _files(tmp_path / "in_turn" / "data") == _files(tmp_path / "worker" / "data")
+    assert (json.loads((tmp_path / "in_turn" / "metrics.json").read_text())
+            == json.loads((tmp_path / "worker" / "metrics.json").read_text()))

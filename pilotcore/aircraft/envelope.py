@@ -26,3 +26,11 @@ def departure_reason(obs: npt.NDArray[np.float64], min_airspeed_fps: float = MIN
     if obs[ObsIndex.H_FT] < 0.0:
         return "departed: below sea level"
     return ""
+
+
+def departed(obs: npt.NDArray[np.float64], min_airspeed_fps: float = MIN_AIRSPEED_FPS,
+             max_alpha_deg: float = MAX_ALPHA_DEG) -> npt.NDArray[np.bool_]:
+    """Per row of a batch (N, 18): whether :func:`departure_reason` would give a reason (one vector test)."""
+    return np.asarray(~np.isfinite(obs).all(axis=1) | (obs[:, ObsIndex.VT_FPS] < min_airspeed_fps)
+                      | (np.abs(obs[:, ObsIndex.ALPHA_RAD] * DEG_PER_RAD) > max_alpha_deg)
+                      | (obs[:, ObsIndex.H_FT] < 0.0))

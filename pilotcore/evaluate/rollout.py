@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from pilotcore.aircraft.envelope import departure_reason
+from pilotcore.aircraft.envelope import departed, departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Maneuver, assess
@@ -85,7 +85,8 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
     reference = on_step(reference, dt)
     every = max(1, round(config.sample_dt_s / dt))
     controller.reset(aircraft)
-    rows: list[list[FloatArray]] = [[] for _ in range(n)]
+    samples: list[FloatArray] = []  # (n, 22) per sample step; aircraft i's table is the first counts[i] of them
+    counts = np.zeros(n, dtype=int)
     reasons = [""] * n
     alive = np.ones(n, dtype=bool)
     held = aircraft.trim_commands
@@ -99,21 +100,23 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         aircraft.hold(commands)
         obs = aircraft.observation()
         deviation = np.abs(obs[:, _RATE_COLUMNS] - omega_ref).max(axis=1)
-        for i in np.flatnonzero(alive).tolist():
-            reason = departure_reason(obs[i])
-            if not reason and deviation[i] > config.pqr_deviation_limit_rps:
-                reason = f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}"
-            if reason:
-                reasons[i], alive[i] = f"{reason} at t={obs[i, ObsIndex.T_S]:.2f} s", False
-            elif k % every == 0:
-                rows[i].append(np.concatenate([obs[i], omega_ref[i], [lam[i]]]))
+        ending = alive & (departed(obs) | (deviation > config.pqr_deviation_limit_rps))
+        for i in np.flatnonzero(ending).tolist():
+            reason = departure_reason(obs[i]) or (
+                f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}")
+            reasons[i] = f"{reason} at t={obs[i, ObsIndex.T_S]:.2f} s"
+        alive &= ~ending
+        if k % every == 0:
+            samples.append(np.hstack([obs, omega_ref, lam[:, None]]))
+            counts += alive
         if not alive.any():
             break
         aircraft.step(commands)
+    stacked = np.stack(samples) if samples else np.zeros((0, n, N_OBSERVATION_COLUMNS + len(ROLLOUT_EXTRA_COLUMNS)))
     trims = aircraft.observation()
     out = []
     for i in range(n):
-        table = np.array(rows[i]).reshape(-1, N_OBSERVATION_COLUMNS + len(ROLLOUT_EXTRA_COLUMNS))
+        table = stacked[: counts[i], i].copy()
         verdict = assess(maneuver, table[:, :N_OBSERVATION_COLUMNS]) if len(table) > 1 else None
         completed = bool(verdict and verdict.completed and not reasons[i])
         why = tuple(verdict.reasons) if verdict else ("no samples",)

@@ -25,11 +25,13 @@ import torch
 
 from pilotcore.errors import ConfigError
 from pilotcore.learn import checkpoint as checkpoint_store
+from pilotcore.learn import cores
 from pilotcore.learn.policy import (
     N_FEATURES,
     CompositeLSTMPolicy,
     PolicyArchitecture,
     features_from_table,
+    features_from_windows,
     parameter_counts,
 )
 
@@ -157,7 +159,7 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
     a run killed part-way resumes from the last epoch to the same weights as an uninterrupted run.
     """
     torch.manual_seed(config.seed)
-    torch.set_num_threads(config.threads)
+    torch.set_num_threads(cores.torch_threads(config.threads))
     device = training_device()
     model.to(device)
     rng = np.random.default_rng(config.seed)
@@ -253,11 +255,9 @@ class TorchPolicy:
         self.window_rows = model.arch.window + 1
 
     def __call__(self, observations: FloatArray) -> FloatArray:
-        n = observations.shape[0]
-        feats = np.stack([features_from_table(observations[i], self.limits)[1:] for i in range(n)])
-        with torch.no_grad():
-            x = self.model.normalise(torch.as_tensor(feats, dtype=torch.float32))
-            commands, _ = self.model(x)
+        feats = features_from_windows(observations, self.limits)[:, 1:]
+        with torch.no_grad(), cores.one_thread():
+            commands = self.model.commands(self.model.normalise(torch.as_tensor(feats, dtype=torch.float32)))
         return np.asarray(commands.numpy(), dtype=np.float64)
 
 

@@ -206,7 +206,8 @@ def _code_hash() -> str:
 
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
-    for name in ("learn/cdagger.py", "learn/bc.py", "learn/policy.py", "evaluate/rollout.py", "control/ndi.py"):
+    for name in ("learn/cdagger.py", "learn/bc.py", "learn/policy.py", "learn/cores.py", "evaluate/rollout.py",
+                 "control/ndi.py"):
         digest.update((root / name).read_bytes())
     return digest.hexdigest()[:16]
 

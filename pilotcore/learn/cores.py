@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
+
+import torch
 
 
 def torch_threads(requested: int) -> int:
@@ -11,3 +15,17 @@ def torch_threads(requested: int) -> int:
     one and two threads (measured), so the cap changes the speed, not the weights."""
     cap = os.environ.get("PILOT_TORCH_THREADS", "").strip()
     return max(1, min(requested, int(cap))) if cap.isdigit() else requested
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """Torch on one thread inside the block: policy inference gives the same bits in every process layout (a
+    batch of aircraft on two threads differs in the 10th digit from one, measured, and flying amplifies it)."""
+    before = torch.get_num_threads()
+    if before != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if before != 1:
+            torch.set_num_threads(before)

@@ -67,13 +67,18 @@ class CompositeLSTMPolicy(nn.Module):
         self.register_buffer("feature_span", torch.as_tensor(feature_span, dtype=torch.float32))
 
     def forward(self, window: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        encoded, _ = self.encoder(window)
-        latent = encoded[:, -1]
+        latent = self.encoder(window)[0][:, -1]
         repeated = latent[:, None, :].expand(-1, window.shape[1], -1)
         decoded, _ = self.decoder(repeated)
         reconstruction = self.reconstruct(decoded)
-        commands = self.head(torch.cat([latent, window[:, -1]], dim=1))
-        return commands, reconstruction
+        return self._head(latent, window), reconstruction
+
+    def commands(self, window: torch.Tensor) -> torch.Tensor:
+        """The commands of :meth:`forward` (the same bits) without the reconstruction: what flying needs."""
+        return self._head(self.encoder(window)[0][:, -1], window)
+
+    def _head(self, latent: torch.Tensor, window: torch.Tensor) -> torch.Tensor:
+        return typing.cast(torch.Tensor, self.head(torch.cat([latent, window[:, -1]], dim=1)))
 
     def normalise(self, features: torch.Tensor) -> torch.Tensor:
         lo = typing.cast(torch.Tensor, self.feature_min)
@@ -102,9 +107,17 @@ def features_from_table(table: FloatArray, limits_deg: FloatArray) -> FloatArray
 
 
 def normalised_commands(table: FloatArray, limits_deg: FloatArray) -> FloatArray:
-    out = table[:, ObsIndex.THROTTLE : ObsIndex.RUDDER_DEG + 1].copy()
-    out[:, 1:] /= limits_deg
+    """Throttle, and the surfaces over their limits, of a table (..., K, 18): the last axis holds the columns."""
+    out = table[..., ObsIndex.THROTTLE : ObsIndex.RUDDER_DEG + 1].copy()
+    out[..., 1:] /= limits_deg
     return out
+
+
+def features_from_windows(windows: FloatArray, limits_deg: FloatArray) -> FloatArray:
+    """:func:`features_from_table` of every window of a batch (N, K, 18) at once, to the same numbers."""
+    commands = normalised_commands(windows, limits_deg)
+    previous = np.concatenate([commands[:, :1], commands[:, :-1]], axis=1)
+    return np.concatenate([windows[:, :, list(STATE_FEATURES)], previous], axis=2)
 
 
 def _sha256(path: Path) -> str:
