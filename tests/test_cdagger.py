@@ -216,6 +216,9 @@ def test_worker_process_and_flow_process_train_the_same_weights(setup, tmp_path:
     _, out, refs = setup
     raw = yaml.safe_load((out / "params.yaml").read_text())
     raw["bc"]["threads"] = 2
+    # 2 grid + 8 held-out trims: the learner is evaluated on 10 aircraft at once, a batch whose LSTM output on
+    # two threads differs from one thread's in the 8th digit (measured; 1-4 and 36 aircraft do not).
+    raw["cdagger"]["held_out"] = [[vt, h] for vt in (705.0, 715.0, 725.0, 735.0) for h in (14900.0, 15100.0)]
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(raw))
     monkeypatch.delenv("PILOT_WORKERS", raising=False)

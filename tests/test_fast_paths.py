@@ -8,7 +8,7 @@ import torch
 from pilotcore.aircraft.envelope import departed, departure_reason
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.learn import cores
-from pilotcore.learn.bc import SOURCE_LIMITS_DEG
+from pilotcore.learn.bc import SOURCE_LIMITS_DEG, TorchPolicy
 from pilotcore.learn.policy import (
     N_FEATURES,
     CompositeLSTMPolicy,
@@ -58,3 +58,21 @@ def test_one_thread_is_one_thread_inside_and_restores_the_count() -> None:
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_policy_commands_do_not_depend_on_the_torch_thread_count() -> None:
+    """What lets a maneuver's worker process (one thread) reproduce the flow's process (two): for a batch of
+    10 windows the quick-profile LSTM on two threads differs from one thread in the 8th digit (measured)."""
+    torch.manual_seed(0)
+    arch = PolicyArchitecture(window=50, encoder_hidden=64, encoder_layers=1, decoder_hidden=32, head_hidden=(64,))
+    policy = TorchPolicy(CompositeLSTMPolicy(arch, np.zeros(N_FEATURES), np.ones(N_FEATURES)))
+    observations = np.random.default_rng(1).uniform(0.0, 1.0, size=(10, 51, N_OBSERVATION_COLUMNS))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = policy(observations)
+        torch.set_num_threads(2)
+        two = policy(observations)
+    finally:
+        torch.set_num_threads(before)
+    assert np.array_equal(one, two)
