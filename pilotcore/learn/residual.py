@@ -161,7 +161,7 @@ class ResidualTD3(TD3):
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()  # type: ignore[no-untyped-call]
                 self.actor.optimizer.step()
-                actor_losses.append(float(actor_loss))
+                actor_losses.append(float(actor_loss.detach()))
             if self._n_updates % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
