@@ -30,11 +30,13 @@ def test_commands_alone_are_the_forward_commands_bit_for_bit() -> None:
     assert torch.equal(commands, alone)
 
 
-def test_batched_features_equal_the_per_window_features() -> None:
+def test_batched_features_equal_the_plain_row_by_row_features() -> None:
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(5, 11, N_OBSERVATION_COLUMNS)) * 20.0
-    plain = np.stack([features_from_table(w, SOURCE_LIMITS_DEG) for w in windows])
+    scale = np.array([1.0, *SOURCE_LIMITS_DEG])
+    plain = np.array([[[*w[j, 1:14], *(w[max(j - 1, 0), 14:18] / scale)] for j in range(len(w))] for w in windows])
     assert np.array_equal(features_from_windows(windows, SOURCE_LIMITS_DEG), plain)
+    assert np.array_equal(features_from_table(windows[2], SOURCE_LIMITS_DEG), plain[2])
 
 
 def test_the_departure_mask_agrees_with_the_reasons() -> None:

@@ -19,8 +19,8 @@ def torch_threads(requested: int) -> int:
 
 @contextlib.contextmanager
 def one_thread() -> Iterator[None]:
-    """Torch on one thread inside the block: policy inference gives the same bits in every process layout (a
-    batch of aircraft on two threads differs in the 10th digit from one, measured, and flying amplifies it)."""
+    """Torch on one thread inside the block: policy inference gives the same bits in every process layout (for a
+    batch of 10 aircraft two threads differ from one in the 8th digit, measured, and C-DAgger amplifies it)."""
     before = torch.get_num_threads()
     if before != 1:
         torch.set_num_threads(1)

@@ -101,9 +101,15 @@ def parameter_counts(model: nn.Module) -> dict[str, int]:
 
 def features_from_table(table: FloatArray, limits_deg: FloatArray) -> FloatArray:
     """(K, F) model inputs of an observation table: states, and the previous sample's normalised commands."""
-    commands = normalised_commands(table, limits_deg)
-    previous = np.vstack([commands[:1], commands[:-1]])
-    return np.hstack([table[:, list(STATE_FEATURES)], previous])
+    features: FloatArray = features_from_windows(table[None], limits_deg)[0]
+    return features
+
+
+def features_from_windows(windows: FloatArray, limits_deg: FloatArray) -> FloatArray:
+    """:func:`features_from_table` of every window of a batch (N, K, 18) at once."""
+    commands = normalised_commands(windows, limits_deg)
+    previous = np.concatenate([commands[:, :1], commands[:, :-1]], axis=1)
+    return np.concatenate([windows[:, :, list(STATE_FEATURES)], previous], axis=2)
 
 
 def normalised_commands(table: FloatArray, limits_deg: FloatArray) -> FloatArray:
@@ -111,13 +117,6 @@ def normalised_commands(table: FloatArray, limits_deg: FloatArray) -> FloatArray
     out = table[..., ObsIndex.THROTTLE : ObsIndex.RUDDER_DEG + 1].copy()
     out[..., 1:] /= limits_deg
     return out
-
-
-def features_from_windows(windows: FloatArray, limits_deg: FloatArray) -> FloatArray:
-    """:func:`features_from_table` of every window of a batch (N, K, 18) at once, to the same numbers."""
-    commands = normalised_commands(windows, limits_deg)
-    previous = np.concatenate([commands[:, :1], commands[:, :-1]], axis=1)
-    return np.concatenate([windows[:, :, list(STATE_FEATURES)], previous], axis=2)
 
 
 def _sha256(path: Path) -> str:
