@@ -10,7 +10,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install pipeline pipeline-paper serve test lint bench clean
+.PHONY: install pipeline pipeline-paper serve test lint bench clean docs ui
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
@@ -26,11 +26,12 @@ pipeline: install
 	dvc pull --quiet datasets.dvc
 	infra/with-prefect-server dvc repro
 
-# The paper profile (params-paper.yaml over params.yaml; see README).
+# The paper profile: params-paper.yaml as a DVC experiment in a temporary workspace (params.yaml is never
+# rewritten). Its results: `dvc exp show`; bring them into the workspace with `dvc exp apply <name>`.
 pipeline-paper: install
 	dvc pull --quiet datasets.dvc
-	cp params.yaml .params-quick.yaml && cp params-paper.yaml params.yaml && \
-	  (infra/with-prefect-server dvc repro; rc=$$?; cp .params-quick.yaml params.yaml; exit $$rc)
+	set -f; infra/with-prefect-server dvc exp run --temp --name paper-$$(date +%Y%m%d-%H%M%S) \
+	  $$(pilot profile params-paper.yaml)
 
 # Serve the deployments (retrain-scheduled, watch, readapt-on-change) against the server of PREFECT_API_URL.
 serve: install
@@ -38,6 +39,7 @@ serve: install
 
 test: install
 	dvc pull --quiet datasets.dvc
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
 
 lint: install
@@ -49,3 +51,11 @@ bench: install
 
 clean:
 	rm -rf $(VENV) .prefect
+
+# docs/cli.md from the typer app (a test keeps it equal to the app).
+docs: install
+	$(VENV)/bin/typer flows.cli utils docs --name pilot --output docs/cli.md
+
+# The Prefect UI on the runs `make pipeline` recorded (its database is in $(PREFECT_HOME)): http://127.0.0.1:4200
+ui: install
+	PREFECT_UI_ENABLED=true prefect server start --host 127.0.0.1 --port 4200

@@ -2,9 +2,21 @@ stages:
   trim:
     cmd: pilot trim-grid --params params.yaml --out data/trim/source.parquet --metrics metrics/trim.json
     deps:
-      - pilotcore/aircraft
-      - pilotcore/config.py
-      - pilotcore/data
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/io.py
+      - pilotcore/errors.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/project.py
+      - pilotcore/stages/trim.py
+      - pilotcore/units.py
     params:
       - aircraft.source
       - sweep.grid
@@ -18,8 +30,14 @@ stages:
     cmd: pilot references --params params.yaml --demos datasets/demos --out data/references
     deps:
       - datasets
-      - pilotcore/maneuvers/reference.py
+      - pilotcore/__init__.py
+      - pilotcore/data/__init__.py
       - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
     params:
       - references
       - demos.sample_dt_s
@@ -31,7 +49,15 @@ stages:
     cmd: pilot demos plot datasets/demos --params params.yaml --out reports/demos
     deps:
       - datasets
+      - pilotcore/__init__.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
       - pilotcore/evaluate/figures.py
+      - pilotcore/units.py
     params:
       - demos.sample_dt_s
       - demos.min_samples
@@ -44,12 +70,39 @@ stages:
       --report reports/sweep.md --recording recordings/sweep.rrd
     deps:
       - data/references
-      - pilotcore/aircraft
-      - pilotcore/control/ndi.py
-      - pilotcore/evaluate/rollout.py
-      - pilotcore/learn/sweep.py
-      - pilotcore/record
+      - flows/__init__.py
       - flows/sweep.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/closure.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/project.py
+      - pilotcore/stages/sweep.py
+      - pilotcore/units.py
     params:
       - aircraft.source
       - sim.dt_s
@@ -71,13 +124,44 @@ stages:
     deps:
       - data/sweep
       - data/references
-      - pilotcore/learn/bc.py
-      - pilotcore/learn/policy.py
-      - pilotcore/learn/cores.py
-      - pilotcore/evaluate
-      - pilotcore/aircraft
-      - pilotcore/control
+      - flows/__init__.py
       - flows/bc.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/learn/cores.py
+      - pilotcore/learn/policy.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/bc.py
+      - pilotcore/stages/project.py
+      - pilotcore/units.py
     params:
       - bc
       - evaluate
@@ -103,15 +187,47 @@ stages:
       - models/bc
       - data/sweep
       - data/references
-      - pilotcore/learn/cdagger.py
-      - pilotcore/learn/bc.py
-      - pilotcore/learn/policy.py
-      - pilotcore/learn/cores.py
-      - pilotcore/evaluate
-      - pilotcore/aircraft
-      - pilotcore/control
-      - flows/cdagger.py
       - flows/__init__.py
+      - flows/cdagger.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/closure.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/cdagger.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/learn/cores.py
+      - pilotcore/learn/policy.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/cdagger.py
+      - pilotcore/stages/project.py
+      - pilotcore/units.py
     params:
       - cdagger
       - bc
@@ -141,15 +257,47 @@ stages:
       - models/bc
       - data/sweep
       - data/references
-      - pilotcore/learn/cdagger.py
-      - pilotcore/learn/bc.py
-      - pilotcore/learn/policy.py
-      - pilotcore/learn/cores.py
-      - pilotcore/evaluate
-      - pilotcore/aircraft
-      - pilotcore/control
-      - flows/cdagger.py
       - flows/__init__.py
+      - flows/cdagger.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/closure.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/cdagger.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/learn/cores.py
+      - pilotcore/learn/policy.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/cdagger.py
+      - pilotcore/stages/project.py
+      - pilotcore/units.py
     params:
       - cdagger
       - bc
@@ -180,14 +328,46 @@ stages:
       - models/bc
       - datasets
       - data/references
-      - pilotcore/learn/transfer.py
-      - pilotcore/learn/bc.py
-      - pilotcore/learn/policy.py
-      - pilotcore/learn/cores.py
-      - pilotcore/evaluate
-      - pilotcore/aircraft
-      - flows/tl.py
       - flows/__init__.py
+      - flows/tl.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/learn/cores.py
+      - pilotcore/learn/policy.py
+      - pilotcore/learn/transfer.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/project.py
+      - pilotcore/stages/tl.py
+      - pilotcore/units.py
     params:
       - tl
       - bc
@@ -214,18 +394,47 @@ stages:
     deps:
       - models/tl
       - data/references
-      - pilotcore/learn/adapt.py
-      - pilotcore/learn/residual.py
-      - pilotcore/learn/env.py
-      - pilotcore/learn/transfer.py
-      - pilotcore/learn/bc.py
-      - pilotcore/learn/policy.py
-      - pilotcore/evaluate
-      - pilotcore/aircraft
-      - pilotcore/learn/cores.py
-      - pilotcore/control/ndi.py
-      - flows/adapt.py
       - flows/__init__.py
+      - flows/adapt.py
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/interface.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/closure.py
+      - pilotcore/control/__init__.py
+      - pilotcore/control/ndi.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/demos.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/rollout.py
+      - pilotcore/hold.py
+      - pilotcore/learn/__init__.py
+      - pilotcore/learn/bc.py
+      - pilotcore/learn/checkpoint.py
+      - pilotcore/learn/cores.py
+      - pilotcore/learn/env.py
+      - pilotcore/learn/policy.py
+      - pilotcore/learn/residual.py
+      - pilotcore/maneuvers/__init__.py
+      - pilotcore/maneuvers/reference.py
+      - pilotcore/record/__init__.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/adapt.py
+      - pilotcore/stages/project.py
+      - pilotcore/units.py
     params:
       - adapt
       - evaluate
@@ -251,14 +460,22 @@ stages:
           y: episode_reward
 
   report:
-    # The paper-style tables of every stage, from the metrics (also pasted into README.md by `pilot report`).
+    # The paper-style tables of every stage, from the metrics (`pilot report --page docs/results.md` also fills
+    # the results block of that page).
     cmd: pilot report --metrics metrics --out reports/results.md
     deps:
       - metrics/cdagger.json
       - metrics/dagger.json
       - metrics/tl.json
       - metrics/adapt.json
-      - pilotcore/report.py
+      - pilotcore/__init__.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/io.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/paper.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/report.py
     outs:
       - reports/results.md:
           cache: false

@@ -1,5 +1,5 @@
 # Every tunable number of the pipeline, one section per stage plus `aircraft`.
-# Units are in the names. `pilotcore.config.load_params` validates the whole file before anything runs.
+# Units are in the names. `pilotcore.stages.project.load_params` validates the whole file before anything runs.
 
 aircraft:
   # Source aircraft: Stevens & Lewis F-16 (Appendix A, NASA TP-1538 data).
@@ -120,7 +120,7 @@ cdagger:
   rate_floor_rps: 0.05
   epochs_per_iteration: 20
   # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). 3,000 (and
-  # adapt.timesteps 8,000) keep `make pipeline` under 10 min on 2 cores; 6,000 and 12,000 took 14 min (README).
+  # adapt.timesteps 8,000) keep `make pipeline` under 10 min on 2 cores.
   max_train_windows: 3000
   learning_rate: 0.0005
   # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).

@@ -15,12 +15,12 @@ import numpy as np
 
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.config import ProjectParams, load_params, source_params
+from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.evaluate.rollout import fly_point
-from pilotcore.learn.residual import SourceModelNDI
-from pilotcore.learn.sweep import load_reference, reference_path
+from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.stages.project import ProjectParams, load_params
 
 GAINS = ("kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")
 POINT = (750.0, 15000.0)
@@ -28,11 +28,12 @@ POINT = (750.0, 15000.0)
 
 def ndi_rows(project: ProjectParams, maneuver_id: str) -> None:
     maneuver = maneuvers.get(maneuver_id)
-    reference = load_reference(reference_path(Path("data/references"), project, maneuver_id))
+    reference = load_reference(reference_path(Path("data/references"), project.sweep.demo_trim, maneuver_id))
     for aircraft in ("target", "updated_target"):
         for scale in (1.0, 2.0, 4.0):
             ndi = dataclasses.replace(project.ndi, **{k: scale * getattr(project.ndi, k) for k in GAINS})
-            run = fly_point(make_aircraft(aircraft, project), SourceModelNDI(ndi, source_params(project)), reference,
+            expert = SourceModelNDI(ndi, project.fleet.source)
+            run = fly_point(make_aircraft(aircraft, project.fleet), expert, reference,
                             maneuver, project.evaluate, POINT)
             verdict = maneuvers.assess(maneuver, run.table[:, :N_OBSERVATION_COLUMNS])
             m = run.metrics
@@ -45,7 +46,7 @@ def demo_row(project: ProjectParams, maneuver_id: str) -> None:
     maneuver = maneuvers.get(maneuver_id)
     demo, _ = read_demo(Path(f"datasets/demos/{maneuver_id}_vt750_h15000.parquet"),
                         Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples))
-    reference = load_reference(reference_path(Path("data/references"), project, maneuver_id))
+    reference = load_reference(reference_path(Path("data/references"), project.sweep.demo_trim, maneuver_id))
     t = demo[:, ObsIndex.T_S]
     mse = [float(np.mean((demo[:, column] - np.interp(t, reference[:, 0], reference[:, j])) ** 2))
            for j, column in ((1, ObsIndex.P_RPS), (2, ObsIndex.Q_RPS), (3, ObsIndex.R_RPS))]

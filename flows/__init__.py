@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pilotcore.errors import ConfigError
@@ -34,6 +35,26 @@ def quiet_input_error_tracebacks() -> None:
     for handler in logging.getLogger().handlers:
         if not isinstance(handler.formatter, _ShortInputErrors):
             handler.setFormatter(_ShortInputErrors(handler.formatter or logging.Formatter()))
+
+
+def publish(key: str, report: Path, description: str) -> None:
+    """A stage's results table (the markdown report it wrote) as a Prefect artifact under ``key``, so the runs of
+    a stage can be compared in the UI; a missing report publishes nothing."""
+    from prefect.artifacts import create_markdown_artifact
+
+    if report.is_file():
+        create_markdown_artifact(markdown=report.read_text(), key=key, description=description)
+
+
+def metrics_table(metrics: dict[str, Any], columns: tuple[str, ...] = ("pqr_mse", "completed")) -> str:
+    """Markdown: one row per maneuver and policy of a stage's metrics (the ``pilot eval`` fields)."""
+    lines = ["| maneuver | policy | " + " | ".join(columns) + " |", "|---" * (len(columns) + 2) + "|"]
+    for maneuver, policies in metrics.items():
+        for policy, row in policies.items():
+            if isinstance(row, dict) and all(c in row for c in columns):
+                lines.append(f"| {maneuver} | {policy} | " + " | ".join(f"{row[c]:.4g}" if isinstance(row[c], float)
+                                                                         else str(row[c]) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _share_cores(workers: int) -> None:

@@ -9,10 +9,10 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
-from flows import maneuver_task_runner
+from flows import maneuver_task_runner, publish
 from pilotcore import maneuvers
-from pilotcore.config import load_params
-from pilotcore.learn import adapt
+from pilotcore.stages import adapt
+from pilotcore.stages.project import load_params
 
 
 @task
@@ -33,4 +33,5 @@ def adapt_flow(params: Path, tl_models: Path, references: Path, models: Path, me
     result = adapt.write_stage(project, {m: future.result() for m, future in futures.items()}, metrics, recording,
                                reports, plots)
     shutil.rmtree(adapt.CHECKPOINTS, ignore_errors=True)
+    publish("adapt-results", reports / "adapt.md", "residual TD3 on the updated target beside its baselines")
     return result

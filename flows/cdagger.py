@@ -1,9 +1,11 @@
-"""The ``cdagger`` flow: Confidence-DAgger (or the plain-DAgger baseline) per maneuver, each maneuver's
-iterations a Prefect task (side by side, one process each: :func:`flows.maneuver_task_runner`).
+"""The ``cdagger`` flow: Confidence-DAgger (or the plain-DAgger baseline), one task per maneuver (side by side,
+one process each: :func:`flows.maneuver_task_runner`), and within it one task per iteration.
 
 An iteration's outputs (its data partition and model directory, whose card records a hash of the iteration's
 inputs: the parent model's weights, the data, the parameters, the code) are its persisted result: a re-run after
-an interruption finds the finished iterations by that hash and resumes at the next unfinished one.
+an interruption finds the finished iterations by that hash and resumes at the next unfinished one. That hash is
+also the iteration task's cache key, so the Prefect UI shows a re-run's finished iterations as Cached (the stage
+then reads the iteration's files, or runs it again if they are gone).
 """
 
 from __future__ import annotations
@@ -13,20 +15,40 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
-from flows import maneuver_task_runner
+from flows import maneuver_task_runner, publish
 from pilotcore import maneuvers
-from pilotcore.config import load_params
 from pilotcore.data.io import write_json
-from pilotcore.learn import cdagger
+from pilotcore.stages import cdagger
+from pilotcore.stages.project import load_params
 
 _NOT_METRICS = ("search", "training", "completion_reasons", "envelope", "rollouts")
+
+
+def _iteration_key(context: Any, parameters: dict[str, Any]) -> str:
+    """The iteration's input hash: a re-run with the same inputs finds the task's result as Cached."""
+    iterations: cdagger.Iterations = parameters["iterations"]
+    return f"{iterations.method}-{iterations.maneuver_id}-it{parameters['k']}-{parameters['key']}"
+
+
+@task(cache_key_fn=_iteration_key, persist_result=True, task_run_name="{iterations.method} "
+      "{iterations.maneuver_id} iteration {k}")
+def iteration(iterations: cdagger.Iterations, k: int, key: str) -> dict[str, Any]:
+    """One C-DAgger (or DAgger) iteration: :meth:`pilotcore.stages.cdagger.Iterations.step`."""
+    record = iterations.step(k, key)
+    get_run_logger().info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, grid completion %.0f %%", iterations.method,
+                          iterations.maneuver_id, k, record["pqr_mse"], 100 * record["completion_rate"])
+    return record
+
+
+def _iteration_task(iterations: cdagger.Iterations, k: int, key: str) -> dict[str, Any]:
+    return iteration(iterations, k, key)
 
 
 @task(retries=1)
 def run_maneuver(params: Path, maneuver: str, bc_models: Path, lake: Path, references: Path, data: Path,
                  models: Path, method: str, recordings: Path | None) -> dict[str, Any]:
     result = cdagger.run_maneuver(load_params(params), maneuver, bc_models / maneuver, lake, references, data,
-                                  models, method=method, out_recordings=recordings)
+                                  models, method=method, out_recordings=recordings, run_step=_iteration_task)
     logger = get_run_logger()
     for h in result["history"]:
         logger.info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, grid completion %.0f %%, held-out %.0f %%",
@@ -49,4 +71,5 @@ def cdagger_flow(params: Path, bc_models: Path, lake: Path, references: Path, da
     write_json(summary, metrics)
     if reports is not None:
         cdagger.write_reports(results, project, method, reports)
+        publish(f"{method}-results", reports / f"{method}.md", f"{method} iterations per maneuver")
     return summary

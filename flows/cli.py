@@ -17,6 +17,7 @@ import typer
 
 from flows import quiet_input_error_tracebacks
 from pilotcore.errors import PilotcoreError
+from pilotcore.maneuvers.reference import load_reference, reference_path
 
 app = typer.Typer(help="pilotcore: pilot models for agile aircraft.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (ratios against a baseline measured in the same run).")
@@ -76,7 +77,7 @@ def _json_default(value: Any) -> Any:
 
 
 def _source_params(aircraft: str, params_path: Path) -> Any:
-    from pilotcore.config import load_params, source_params
+    from pilotcore.stages.project import load_params, source_params
 
     if aircraft not in _SOURCE_NAMES:
         raise PilotcoreError(f"--aircraft: unknown aircraft '{aircraft}'; available: {', '.join(_SOURCE_NAMES)}")
@@ -119,10 +120,10 @@ def trim_command(
 def _trim_black_box(aircraft: str, vt_fps: float, h_ft: float, params: Path, as_json: bool) -> None:
     """A JSBSim target trims itself (wings level); we report what its outputs show."""
     from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.config import load_params
     from pilotcore.data.schema import OBSERVATION_COLUMNS
+    from pilotcore.stages.project import load_params
 
-    obs = make_aircraft(aircraft, load_params(params)).reset_to(vt_fps, h_ft)[0]
+    obs = make_aircraft(aircraft, load_params(params).fleet).reset_to(vt_fps, h_ft)[0]
     row = dict(zip(OBSERVATION_COLUMNS, obs.tolist(), strict=True))
     keys = ("throttle", "elevator_deg", "aileron_deg", "rudder_deg", "alpha_rad", "beta_rad", "phi_rad",
             "theta_rad", "p_rps", "q_rps", "r_rps", "vt_fps", "h_ft")
@@ -152,10 +153,10 @@ def sim_command(
     """Open-loop replay of a control time series from a trim; writes the state at the input's times."""
     from pilotcore.aircraft.source import SourceAircraft, replay
     from pilotcore.aircraft.trim import trim
-    from pilotcore.config import load_params
     from pilotcore.data.io import write_parquet
     from pilotcore.data.schema import OBSERVATION_COLUMNS, OBSERVATION_SCHEMA, UNITS
     from pilotcore.data.validate import read_control_series
+    from pilotcore.stages.project import load_params
 
     aircraft_params = _source_params(aircraft, params)
     t_s, controls = read_control_series(inputs)
@@ -192,11 +193,11 @@ def trim_grid_command(
     as_json: JsonOption = False,
 ) -> None:
     """Stage ``trim``: trim the source aircraft over the sweep grid of params.yaml."""
-    from pilotcore.aircraft import trim_grid
-    from pilotcore.config import load_params, source_params
+    from pilotcore.stages import trim as trim_stage
+    from pilotcore.stages.project import load_params, source_params
 
     project = load_params(params)
-    summary = trim_grid.write(source_params(project), project.sweep.grid, out, metrics_out)
+    summary = trim_stage.write(source_params(project), project.sweep.grid, out, metrics_out)
     if as_json:
         _print_json(summary)
     else:
@@ -214,8 +215,8 @@ def bench_sim_command(
     as_json: JsonOption = False,
 ) -> None:
     """Source-model aircraft-steps/s at several batch sizes vs JSBSim's f16 in the same run."""
-    from pilotcore.aircraft.bench import bench_sim
-    from pilotcore.config import load_params, source_params
+    from pilotcore.bench.sim import bench_sim
+    from pilotcore.stages.project import load_params, source_params
 
     project = load_params(params)
     batch_sizes = project.bench.batch_sizes if sizes is None else tuple(int(s) for s in sizes.split(","))
@@ -266,11 +267,11 @@ def demos_record_command(
 ) -> None:
     """Fly one maneuver with the synthetic pilot and write it as a demonstration."""
     from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.config import load_params
     from pilotcore.control.recording import record, write_recorded
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
-    flight, meta = record(make_aircraft(aircraft, project), maneuver, vt_fps, h_ft, project.demos.pilot, seed,
+    flight, meta = record(make_aircraft(aircraft, project.fleet), maneuver, vt_fps, h_ft, project.demos.pilot, seed,
                           project.demos.sample_dt_s)
     write_recorded(flight, meta, out, _limits(project), allow_incomplete)
     summary = {"out": str(out), "rows": int(flight.table.shape[0]), "completed": meta["completed"],
@@ -290,14 +291,15 @@ def demos_record_set_command(
 ) -> None:
     """Record the whole demonstration set of params.yaml (every maneuver at every demo trim)."""
     from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.config import load_params
-    from pilotcore.control.recording import demo_name, record, write_recorded
+    from pilotcore.control.recording import record, write_recorded
+    from pilotcore.maneuvers.reference import demo_name
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
     demos = project.demos
     for i, maneuver in enumerate(demos.maneuvers):
         for j, (vt, h) in enumerate(demos.trims()):
-            flight, meta = record(make_aircraft(demos.aircraft, project), maneuver, vt, h, demos.pilot,
+            flight, meta = record(make_aircraft(demos.aircraft, project.fleet), maneuver, vt, h, demos.pilot,
                                   demos.seed + 100 * i + j, demos.sample_dt_s)
             path = write_recorded(flight, meta, out_dir / f"{demo_name(maneuver, vt, h)}.parquet", _limits(project))
             typer.echo(f"{path}: {flight.table.shape[0]} samples, heading change "
@@ -320,8 +322,8 @@ def demos_validate_command(
     as_json: JsonOption = False,
 ) -> None:
     """Check demonstrations against the schema; one line per problem (file, column, row); exit 1 if any."""
-    from pilotcore.config import load_params
     from pilotcore.data.demos import validate
+    from pilotcore.stages.project import load_params
 
     limits = _limits(load_params(params))
     files = _expand(paths)
@@ -345,8 +347,8 @@ def references_command(
     params: ParamsOption = Path("params.yaml"),
 ) -> None:
     """Stage ``references``: the P, Q, R and throttle references of every demonstration."""
-    from pilotcore.config import load_params
     from pilotcore.maneuvers.reference import write_references
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
     written = write_references(_expand([demos]), out_dir, project.references, _limits(project))
@@ -361,9 +363,9 @@ def demos_plot_command(
     params: ParamsOption = Path("params.yaml"),
 ) -> None:
     """One PNG per demonstration: 3-D path, attitude, body rates, controls."""
-    from pilotcore.config import load_params
     from pilotcore.data.demos import read_demo
     from pilotcore.evaluate.figures import plot_flight
+    from pilotcore.stages.project import load_params
 
     limits = _limits(load_params(params))
     for path in _expand(paths):
@@ -410,21 +412,6 @@ def _values(text: str, name: str) -> list[float]:
     return [float(v) for v in np.arange(parts[0], parts[1] + 1e-9, parts[2])]
 
 
-def _perturbed(plane: Any, seed: int) -> None:
-    """Seeded perturbation of the start: alpha +-2 deg, phi +-10 deg, body rates +-0.1 rad/s (source only)."""
-    from pilotcore.aircraft.state import StateIndex
-
-    if not hasattr(plane, "reset_states"):
-        raise PilotcoreError("--perturb: only the source model's initial state can be set directly")
-    rng = np.random.default_rng(seed)
-    x = plane.state
-    n = x.shape[0]
-    x[:, StateIndex.ALPHA_RAD] += np.radians(rng.uniform(-2.0, 2.0, n))
-    x[:, StateIndex.PHI_RAD] += np.radians(rng.uniform(-10.0, 10.0, n))
-    x[:, [StateIndex.P_RPS, StateIndex.Q_RPS, StateIndex.R_RPS]] += rng.uniform(-0.1, 0.1, (n, 3))
-    plane.reset_states(x, plane.trim_commands, plane.param_matrix)
-
-
 @app.command("eval")
 @_friendly_errors
 def eval_command(
@@ -445,13 +432,14 @@ def eval_command(
     """Fly a policy along a maneuver's reference from one trim or a grid; the paper's P/Q/R MSE, completion."""
     from pilotcore import maneuvers
     from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.config import load_params
+    from pilotcore.data.io import rollout_id
     from pilotcore.evaluate.rollout import NDIPolicy, eval_record, fly_reference
-    from pilotcore.learn.sweep import load_reference, reference_path, rollout_id
+    from pilotcore.maneuvers.reference import load_reference, reference_path
     from pilotcore.record import write_recording
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
-    make_aircraft(aircraft, project)  # an unknown name is refused before anything else
+    make_aircraft(aircraft, project.fleet)  # an unknown name is refused before anything else
     if policy == "ndi":
         if aircraft not in _SOURCE_NAMES:
             raise PilotcoreError(f"--aircraft: the NDI expert reads the source model's state; "
@@ -463,26 +451,21 @@ def eval_command(
         trained_for = json.loads(card_path.read_text()).get("maneuver") if card_path.exists() else None
         if trained_for not in (None, maneuver):
             raise PilotcoreError(f"--policy: {policy} was trained for {trained_for}, not {maneuver}")
-    path_of_reference = reference_path(references, project, maneuver)
+    path_of_reference = reference_path(references, project.sweep.demo_trim, maneuver)
     if not path_of_reference.exists():
         raise PilotcoreError(f"--references: no {path_of_reference.name} in {references} (run the references stage)")
     reference = load_reference(path_of_reference)
-    if policy != "ndi" and (Path(policy) / "actor.pt").exists():
-        from pilotcore.learn.adapt import residual_controller
+    if policy != "ndi":
+        from pilotcore.learn.load import load_policy
 
-        controller, _ = residual_controller(Path(policy), reference)
-    elif policy != "ndi":
-        from pilotcore.evaluate.rollout import WindowPolicyController
-        from pilotcore.learn.bc import TorchPolicy
-        from pilotcore.learn.policy import load_model
-
-        model, _ = load_model(Path(policy))
-        controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
+        controller, _ = load_policy(Path(policy), reference, project.evaluate.sample_dt_s)
     points = [(v, h) for h in _values(h_ft, "--h-ft") for v in _values(vt_fps, "--vt-fps")]
-    plane = make_aircraft(aircraft, project)
+    plane = make_aircraft(aircraft, project.fleet)
     plane.reset_to([p[0] for p in points], [p[1] for p in points])
     if perturb:
-        _perturbed(plane, seed)
+        from pilotcore.evaluate.perturb import perturb_start
+
+        perturb_start(plane, seed)
     rollouts = fly_reference(plane, controller, reference, maneuver_def, project.evaluate,
                              [rollout_id(maneuver, v, h) for v, h in points])
     label = "ndi" if policy == "ndi" else Path(policy).name
@@ -512,7 +495,7 @@ def bench_tl_command(
     as_json: JsonOption = False,
 ) -> None:
     """Transfer-learning fine-tuning: cached frozen layers vs the plain forward pass, in this process."""
-    from pilotcore.learn.transfer import bench
+    from pilotcore.bench.tl import bench
 
     if epochs < 1:
         raise PilotcoreError(f"--epochs: must be >= 1, got {epochs}")
@@ -541,8 +524,8 @@ def bench_sweep_command(
 
     import numpy as np
 
-    from pilotcore.config import GridConfig, load_params
-    from pilotcore.learn import sweep
+    from pilotcore.stages import sweep
+    from pilotcore.stages.project import GridConfig, load_params
 
     project = load_params(params)
     grid = GridConfig(vt_fps=tuple(np.arange(600.0, 901.0, 50.0)), h_ft=tuple(np.linspace(10000.0, 20000.0, 8)))
@@ -550,7 +533,7 @@ def bench_sweep_command(
     rows: list[dict[str, Any]] = []
     flown: dict[str, Any] = {}
     for chunk in sweep.chunks(project):
-        reference = sweep.load_reference(sweep.reference_path(references, project, chunk.maneuver))
+        reference = load_reference(reference_path(references, project.sweep.demo_trim, chunk.maneuver))
         start = time.perf_counter()
         rollouts = sweep.run_chunk(project, chunk, reference)
         wall = time.perf_counter() - start
@@ -589,7 +572,7 @@ def bc_command(
 ) -> None:
     """Stage ``bc``: behaviour cloning, one policy per maneuver (a Prefect flow), evaluated beside the NDI."""
     from flows.bc import bc_flow
-    from pilotcore.config import load_params
+    from pilotcore.stages.project import load_params
 
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
 
@@ -613,9 +596,9 @@ def bench_bc_command(
     as_json: JsonOption = False,
 ) -> None:
     """Training windows/s (float32 vs bfloat16 autocast), paper epoch time, inference for 56 aircraft."""
-    from pilotcore.config import load_params
-    from pilotcore.learn.bc import bench
+    from pilotcore.bench.bc import bench
     from pilotcore.learn.policy import PolicyArchitecture
+    from pilotcore.stages.project import load_params
 
     arch = load_params(params).bc.architecture if quick else PolicyArchitecture()
     result = bench(arch, seconds)
@@ -644,8 +627,9 @@ def cdagger_command(
     method: Annotated[str, typer.Option(
         "--method", help="cdagger (Algorithm 1) or dagger (the baseline).")] = "cdagger",
     recordings: Annotated[Path | None, typer.Option(
-        "--recordings", help="Folder for one Rerun file per iteration and maneuver.")] = None,
-    reports: Annotated[Path | None, typer.Option("--reports", help="Folder for the table and envelope maps.")] = None,
+        "--recordings", help="Folder for one Rerun file per iteration and maneuver.")] = Path("recordings/cdagger"),
+    reports: Annotated[Path | None, typer.Option(
+        "--reports", help="Folder for the table and envelope maps.")] = Path("reports/cdagger"),
     as_json: JsonOption = False,
 ) -> None:
     """Stage ``cdagger`` (or ``dagger``): (Confidence-)DAgger iterations per maneuver, resumable."""
@@ -654,7 +638,7 @@ def cdagger_command(
     if method not in METHODS:
         raise PilotcoreError(f"--method: unknown '{method}'; known: {', '.join(METHODS)}")
     from flows.cdagger import cdagger_flow
-    from pilotcore.config import load_params
+    from pilotcore.stages.project import load_params
 
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
 
@@ -685,7 +669,7 @@ def tl_command(
     as_json: JsonOption = False,
 ) -> None:
     """Stage ``tl``: freeze the LSTMs, fine-tune on ONE target demo; zero-shot, scratch and heavier-target checks."""
-    from pilotcore.config import load_params
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
     source = source_models or Path("models") / project.tl.source_stage
@@ -722,7 +706,7 @@ def adapt_command(
     as_json: JsonOption = False,
 ) -> None:
     """Stage ``adapt``: residual TD3 on the updated target on top of the TL policy; baselines beside it."""
-    from pilotcore.config import load_params
+    from pilotcore.stages.project import load_params
 
     project = load_params(params)
     _require_policies("--tl-models", tl_models, project.sweep.maneuvers, "tl")
@@ -793,22 +777,71 @@ def view_command(
 def report_command(
     metrics: Annotated[Path, typer.Option("--metrics", help="Folder of the stages' metrics JSON.")] = Path("metrics"),
     out: Annotated[Path, typer.Option("--out", help="Markdown file to write.")] = Path("reports/results.md"),
-    readme: Annotated[Path | None, typer.Option(
-        "--readme", help="Also replace the generated results block of this README.")] = None,
+    page: Annotated[Path | None, typer.Option(
+        "--page", help="Also replace the generated results block of this page (docs/results.md).")] = None,
 ) -> None:
     """Stage ``report``: the paper-style tables of every stage, generated from the metrics."""
     from pilotcore.data.io import atomic_path
-    from pilotcore.report import results_markdown, update_readme
+    from pilotcore.stages.report import results_markdown, update_page
 
     if not metrics.is_dir():
         raise PilotcoreError(f"--metrics: {metrics} is not a folder")
     markdown = results_markdown(metrics)
     with atomic_path(out) as tmp:
         tmp.write_text(f"# Results\n\n{markdown}\n")
-    if readme is not None:
-        update_readme(readme, markdown)
-    typer.echo(f"wrote {out}" + (f" and the results block of {readme}" if readme else ""))
+    if page is not None:
+        update_page(page, markdown)
+    typer.echo(f"wrote {out}" + (f" and the results block of {page}" if page else ""))
 
+
+
+
+def _leaves(mapping: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    """(dotted key, value) of every value a nested mapping sets; lists are values."""
+    if not isinstance(mapping, dict):
+        return [(prefix, mapping)]
+    return [leaf for key, value in mapping.items() for leaf in _leaves(value, f"{prefix}.{key}" if prefix else key)]
+
+
+@app.command("profile")
+@_friendly_errors
+def profile_command(
+    overlay: Annotated[Path, typer.Argument(help="A profile: a params overlay such as params-paper.yaml.")],
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """Check a profile on top of params.yaml and print it as ``dvc exp run`` options, one ``-S key=value`` per
+    value it sets (``dvc exp run --temp $(pilot profile params-paper.yaml)`` runs the pipeline on it)."""
+    from pilotcore.stages.project import load_params, read_yaml
+
+    if not overlay.is_file():
+        raise PilotcoreError(f"{overlay}: no such profile file")
+    load_params(params, overlay)
+    for key, value in _leaves(dict(read_yaml(overlay))):
+        typer.echo(f"-S {params}:{key}={json.dumps(value, separators=(',', ':'))}")
+
+@app.command("dvc-deps")
+@_friendly_errors
+def dvc_deps_command(
+    dvc_yaml: Annotated[Path, typer.Option("--dvc-yaml", help="The pipeline file.")] = Path("dvc.yaml"),
+    write: Annotated[bool, typer.Option("--write", help="Rewrite the code entries of dvc.yaml.")] = False,
+) -> None:
+    """Check (or ``--write``) each stage's code dependencies in dvc.yaml against its import closure."""
+    from flows import registry
+
+    if write:
+        changed = registry.write(dvc_yaml)
+        typer.echo(f"rewrote the code deps of {', '.join(changed)}" if changed else f"{dvc_yaml}: up to date")
+        return
+    found = registry.differences(dvc_yaml)
+    for stage, diff in found.items():
+        for name in diff["missing"]:
+            typer.echo(f"{dvc_yaml}: stage {stage}: missing code dep {name} (imported)", err=True)
+        for name in diff["extra"]:
+            typer.echo(f"{dvc_yaml}: stage {stage}: code dep {name} is not imported", err=True)
+    if found:
+        typer.echo("run `pilot dvc-deps --write` to fix", err=True)
+        raise typer.Exit(code=1)
+    typer.echo(f"{dvc_yaml}: every stage's code deps equal its import closure")
 
 if __name__ == "__main__":
     main()

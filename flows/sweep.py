@@ -20,15 +20,19 @@ from prefect import flow, task
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from pilotcore.config import ProjectParams, load_params
+from flows import publish
+from pilotcore import hold
 from pilotcore.evaluate.rollout import Rollout
-from pilotcore.learn import sweep
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
+from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.stages import sweep
+from pilotcore.stages.project import ProjectParams, load_params
 
 
 @task(retries=2, retry_delay_seconds=1)
 def load_references(project: ProjectParams, references_dir: Path) -> dict[str, Any]:
-    return {m: sweep.load_reference(sweep.reference_path(references_dir, project, m)) for m in project.sweep.maneuvers}
+    return {m: load_reference(reference_path(references_dir, project.sweep.demo_trim, m))
+            for m in project.sweep.maneuvers}
 
 
 @task
@@ -78,6 +82,7 @@ def sweep_flow_for(project: ProjectParams) -> Any:
             i = index[future.task_run_id]
             flown[i] = future.result()
             sweep.save_chunk(saved[i], flown[i])
+            hold.point("sweep-chunk", len(flown))
             done = sum(r.completed for r in flown[i])
             print(f"sweep: chunk {len(flown)}/{len(work)} ({work[i].maneuver}, {len(work[i].points)} trims): "
                   f"{done} completed")
@@ -87,6 +92,7 @@ def sweep_flow_for(project: ProjectParams) -> Any:
         for rollouts in results.values():
             rollouts.sort(key=lambda r: (r.vt_fps, r.h_ft))
         metrics_out = write_outputs(project, results, out_dir, metrics, report, recording, references_dir)
+        publish("sweep-results", report, "NDI replications of the demos over the trim grid")
         shutil.rmtree(checkpoints, ignore_errors=True)
         return metrics_out
 

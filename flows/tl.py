@@ -8,10 +8,10 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
-from flows import maneuver_task_runner
+from flows import maneuver_task_runner, publish
 from pilotcore import maneuvers
-from pilotcore.config import load_params
-from pilotcore.learn import transfer
+from pilotcore.stages import tl as transfer
+from pilotcore.stages.project import load_params
 
 
 @task
@@ -33,4 +33,6 @@ def tl_flow(params: Path, source_models: Path, demos: Path, references: Path, mo
     project = load_params(params)
     futures = {m: transfer_maneuver.submit(params, m, source_models, demos, references, models)
                for m in project.sweep.maneuvers}
-    return transfer.write_stage({m: future.result() for m, future in futures.items()}, metrics, recording, reports)
+    result = transfer.write_stage({m: future.result() for m, future in futures.items()}, metrics, recording, reports)
+    publish("tl-results", reports / "tl.md", "transfer learning to the target from one demonstration")
+    return result

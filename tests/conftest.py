@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -55,3 +59,27 @@ def prefect_harness(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[n
 
     with prefect_test_harness(server_startup_timeout=60):
         yield
+
+
+def kill_at_hold(command: list[str], point: str, n: int, marker: Path, seconds: float = 300.0,
+                 **popen: Any) -> dict[str, Any]:
+    """Run ``command`` until it holds at ``point`` (count ``n``: :mod:`pilotcore.hold`), then SIGKILL its process
+    group; the hold's record (point, n reached, pid). The process stops at that exact place, so what it had
+    saved is known; waiting for the marker is the only polling."""
+    env = {**popen.pop("env", os.environ), "PILOTCORE_HOLD_AT": f"{point}:{n}", "PILOTCORE_HOLD_FILE": str(marker)}
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               start_new_session=True, **popen)
+    deadline = time.monotonic() + seconds
+    try:
+        while not marker.exists():
+            if process.poll() is not None:
+                raise AssertionError(f"{command[:3]} ended before {point}:{n}: "
+                                     f"{process.stderr.read().decode()[-2000:] if process.stderr else ''}")
+            assert time.monotonic() < deadline, f"{point}:{n} not reached in {seconds:g} s"
+            time.sleep(0.01)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+    record: dict[str, Any] = json.loads(marker.read_text())
+    return record

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import kill_at_hold
 from typer.testing import CliRunner
 
 from flows.cli import app
 from pilotcore import maneuvers
-from pilotcore.config import GridConfig, load_params
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import tracking_metrics
-from pilotcore.learn import bc, sweep
+from pilotcore.learn import bc
 from pilotcore.learn.policy import (
     N_FEATURES,
     CompositeLSTMPolicy,
@@ -28,12 +28,15 @@ from pilotcore.learn.policy import (
     parameter_counts,
     save_model,
 )
-from pilotcore.maneuvers.reference import write_references
+from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
+from pilotcore.stages import sweep
+from pilotcore.stages.project import GridConfig, load_params
 
 runner = CliRunner()
 TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
 
 
+@pytest.mark.unit
 def test_paper_sized_model_matches_the_paper_parameter_counts() -> None:
     model = CompositeLSTMPolicy(PolicyArchitecture(), np.zeros(N_FEATURES), np.ones(N_FEATURES))
     counts = parameter_counts(model)
@@ -44,6 +47,7 @@ def test_paper_sized_model_matches_the_paper_parameter_counts() -> None:
     assert counts["frozen"] == 1_005_568
 
 
+@pytest.mark.unit
 def test_normalisation_round_trips() -> None:
     rng = np.random.default_rng(0)
     lo, span = rng.normal(size=N_FEATURES), rng.uniform(0.5, 3.0, N_FEATURES)
@@ -53,6 +57,7 @@ def test_normalisation_round_trips() -> None:
     torch.testing.assert_close(back, x, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.unit
 def test_tracking_metric_equals_the_hand_computed_value() -> None:
     table = np.zeros((4, N_OBSERVATION_COLUMNS + 4))
     table[:, ObsIndex.P_RPS] = [0.1, 0.2, 0.3, 0.4]
@@ -77,7 +82,7 @@ def lake(repo_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Pat
     project = dataclasses.replace(project, sweep=dataclasses.replace(project.sweep, grid=grid, chunks=1,
                                                                     maneuvers=("split_s",)))
     chunk = sweep.chunks(project)[0]
-    rollouts = sweep.run_chunk(project, chunk, sweep.load_reference(sweep.reference_path(refs, project, "split_s")))
+    rollouts = sweep.run_chunk(project, chunk, load_reference(reference_path(refs, project.sweep.demo_trim, "split_s")))
     sweep.write_lake(project, {"split_s": rollouts}, out / "lake", out / "m.json", out / "r.md", out / "s.rrd", refs)
     return out / "lake", refs
 
@@ -86,6 +91,7 @@ def _config(seed: int = 0) -> bc.BCConfig:
     return bc.BCConfig(architecture=TINY, epochs=2, batch_size=128, learning_rate=3e-3, seed=seed, threads=1)
 
 
+@pytest.mark.integration
 def test_split_is_by_rollout(lake: tuple[Path, Path]) -> None:
     tables = bc.load_rollouts(lake[0], "split_s")
     split = bc.split_rollouts(list(tables), 0)
@@ -95,6 +101,7 @@ def test_split_is_by_rollout(lake: tuple[Path, Path]) -> None:
     assert len(windows["train"].inputs) == sum(len(tables[i]) - 19 for i in split["train"])
 
 
+@pytest.mark.integration
 def test_same_seed_same_model_and_safe_reload(lake: tuple[Path, Path], tmp_path: Path) -> None:
     a, card = bc.train_policy(lake[0], "split_s", _config())
     b, _ = bc.train_policy(lake[0], "split_s", _config())
@@ -109,6 +116,7 @@ def test_same_seed_same_model_and_safe_reload(lake: tuple[Path, Path], tmp_path:
     assert saved_card["data_hash"] == bc.data_hash(lake[0], "split_s")
 
 
+@pytest.mark.integration
 def test_tampered_or_pickled_model_is_refused(lake: tuple[Path, Path], tmp_path: Path) -> None:
     model, card = bc.train_policy(lake[0], "split_s", dataclasses.replace(_config(), epochs=1))
     directory = save_model(model, tmp_path / "model", card)
@@ -134,6 +142,7 @@ def test_tampered_or_pickled_model_is_refused(lake: tuple[Path, Path], tmp_path:
         load_model(directory)
 
 
+@pytest.mark.integration
 def test_learned_policy_flies_any_aircraft_through_eval(lake: tuple[Path, Path], tmp_path: Path,
                                                         repo_root: Path) -> None:
     model, card = bc.train_policy(lake[0], "split_s", dataclasses.replace(_config(), epochs=1))
@@ -170,14 +179,12 @@ torch.save(model.state_dict(), sys.argv[3])
 """
 
 
+@pytest.mark.system
 def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tuple[Path, Path],
                                                                         tmp_path: Path) -> None:
     """SIGKILL during BC training (after epoch 2, before the end), run again: the same weights as no kill."""
-    import os
-    import signal
     import subprocess
     import sys
-    import time
 
     from pilotcore.learn import checkpoint as checkpoint_store
 
@@ -187,19 +194,10 @@ def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tu
     reference, _ = bc.train_policy(lake[0], "split_s", config)
     ckpt, out = tmp_path / "ckpt" / "split_s.pt", tmp_path / "weights.pt"
     command = [sys.executable, "-c", _RESUMABLE_TRAINING, str(lake[0]), str(ckpt), str(out), str(epochs)]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.monotonic() + 120
-    while True:
-        assert process.poll() is None, "training ended before it could be killed"
-        assert time.monotonic() < deadline, "no checkpoint after 120 s"
-        if ckpt.exists() and len(torch.load(ckpt, weights_only=True)["history"]) >= 2:
-            break
-        time.sleep(0.02)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    assert process.returncode == -signal.SIGKILL and not out.exists()
+    held = kill_at_hold(command, "bc-epoch", 2, tmp_path / "held.json", 120)
+    assert not out.exists()
     killed_at = len(torch.load(ckpt, weights_only=True)["history"])
-    assert 2 <= killed_at < epochs
+    assert killed_at == held["n"] == 2  # held right after epoch 2's checkpoint
     # a kill inside a checkpoint write leaves at most a ``.tmp-*`` file, never a partial file under the final name
     assert all(p == ckpt or p.name.startswith(".tmp-") for p in ckpt.parent.iterdir())
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -214,6 +212,7 @@ def test_kill_minus_nine_mid_training_then_resume_matches_uninterrupted(lake: tu
     assert checkpoint_store.load(ckpt, key, "bc split_s") is None
 
 
+@pytest.mark.unit
 def test_training_device_follows_pilot_device(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("PILOT_DEVICE", raising=False)
     assert bc.training_device().type == ("cuda" if torch.cuda.is_available() else "cpu")
@@ -228,6 +227,7 @@ def test_training_device_follows_pilot_device(monkeypatch: pytest.MonkeyPatch) -
             bc.training_device()
 
 
+@pytest.mark.integration
 def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> None:
     model, card = bc.train_policy(lake[0], "split_s", dataclasses.replace(_config(), epochs=1))
     assert {p.device.type for p in model.parameters()} == {"cpu"}

@@ -11,6 +11,8 @@ from pilotcore.aircraft.source import SourceAircraft, normalise_controls, replay
 from pilotcore.aircraft.state import StateIndex
 from pilotcore.aircraft.trim import trim
 
+pytestmark = pytest.mark.physics
+
 LATERAL = [StateIndex.BETA_RAD, StateIndex.PHI_RAD, StateIndex.PSI_RAD, StateIndex.P_RPS, StateIndex.R_RPS,
            StateIndex.PE_FT]
 LONGITUDINAL = [StateIndex.VT_FPS, StateIndex.ALPHA_RAD, StateIndex.THETA_RAD, StateIndex.Q_RPS,
@@ -63,9 +65,11 @@ def test_mirrored_aileron_rudder_gives_mirrored_lateral_response() -> None:
     right, left = _fly_lateral_doublet(+1.0), _fly_lateral_doublet(-1.0)
     for i in LATERAL:
         assert abs(right[i]) > 1e-3, StateIndex(i).name  # the input really moved the aircraft
-        assert right[i] == pytest.approx(-left[i], rel=0.1), StateIndex(i).name
+        # measured worst: r 2.54 %, p 1.05 %; regression check with ~20 % headroom
+        assert right[i] == pytest.approx(-left[i], rel=0.03), StateIndex(i).name
     for i in LONGITUDINAL:
-        assert right[i] == pytest.approx(left[i], rel=0.03, abs=1e-3), StateIndex(i).name
+        # measured worst: q 1.65 %, theta 0.38 %, alpha 0.22 %; regression check with ~20 % headroom
+        assert right[i] == pytest.approx(left[i], rel=0.02, abs=1e-3), StateIndex(i).name
 
 
 def test_heavier_aircraft_trims_at_higher_alpha_and_throttle() -> None:

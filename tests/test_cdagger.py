@@ -5,10 +5,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,16 +14,20 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 import yaml
+from conftest import kill_at_hold
 
-from pilotcore.config import load_params
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
-from pilotcore.learn import bc, cdagger, sweep
+from pilotcore.learn import bc, cdagger
 from pilotcore.learn.policy import load_model, save_model
-from pilotcore.maneuvers.reference import write_references
+from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
 from pilotcore.record import read_entity_rows
+from pilotcore.stages import cdagger as cdagger_stage
+from pilotcore.stages import sweep
+from pilotcore.stages.project import load_params
 
 
+@pytest.mark.unit
 def test_switching_rule_with_floor() -> None:
     ref = np.array([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2], [0.5, 0.0, 0.2]])
     omega = np.array([[0.55, 0.005, 0.21], [0.70, 0.0, 0.2], [0.5, 0.03, 0.2]])
@@ -37,18 +39,21 @@ def test_switching_rule_with_floor() -> None:
     assert lam.tolist() == [1.0, 1.0, 1.0]
 
 
+@pytest.mark.unit
 def test_gain_choice_maximises_lambda_among_the_stable() -> None:
     gains = (0.1, 0.5, 1.0)
     assert cdagger.choose_gain(gains, np.array([10.0, 50.0, 90.0]), np.array([True, True, False])) == 1
     assert cdagger.choose_gain(gains, np.array([10.0, 50.0, 90.0]), np.array([False, False, False])) == 0
 
 
+@pytest.mark.unit
 def test_e_pqr_is_the_mean_absolute_rate_error() -> None:
     table = np.zeros((4, N_OBSERVATION_COLUMNS + 4))
     table[:, ObsIndex.P_RPS] = 0.3  # |dP| = 0.3, dQ = dR = 0
     assert cdagger.e_pqr([table]) == pytest.approx(0.1)
 
 
+@pytest.mark.unit
 def test_stable_set_flags_what_it_should() -> None:
     obs = np.zeros((3, N_OBSERVATION_COLUMNS))
     obs[:, ObsIndex.VT_FPS], obs[:, ObsIndex.H_FT], obs[:, ObsIndex.NZ_G] = 700.0, 15000.0, 1.0
@@ -84,7 +89,8 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
                      project.references, Limits(sample_dt_s=project.demos.sample_dt_s,
                                                 min_samples=project.demos.min_samples))
     chunk = sweep.chunks(project)[0]
-    rollouts = sweep.run_chunk(project, chunk, sweep.load_reference(sweep.reference_path(refs, project, "chandelle")))
+    reference = load_reference(reference_path(refs, project.sweep.demo_trim, "chandelle"))
+    rollouts = sweep.run_chunk(project, chunk, reference)
     sweep.write_lake(project, {"chandelle": rollouts}, out / "lake", out / "m.json", out / "r.md", out / "s.rrd", refs)
     model, card = bc.train_policy(out / "lake", "chandelle", project.bc)
     save_model(model, out / "bc" / "chandelle", card)
@@ -101,19 +107,20 @@ def straight(setup, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[n
     """An uninterrupted run (the reference the interrupted ones must reproduce)."""
     project, out, refs = setup
     root = tmp_path_factory.mktemp("straight")
-    result = cdagger.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
+    result = cdagger_stage.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
                                   root / "data", root / "models")
     return root, result
 
 
+@pytest.mark.integration
 def test_interrupted_run_resumes_with_identical_results(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     project, out, refs = setup
     root, reference = straight
     args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
     # "Interrupted" after iteration 1, then the full run resumes from what iteration 1 left on disk.
-    cdagger.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models", iterations=1)
+    cdagger_stage.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models", iterations=1)
     first_card = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
-    resumed = cdagger.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models")
+    resumed = cdagger_stage.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models")
     again = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
     assert again["weights_sha256"] == first_card["weights_sha256"]  # iteration 1 was reused, not re-run
     a, _ = load_model(root / "models" / "chandelle")
@@ -124,24 +131,26 @@ def test_interrupted_run_resumes_with_identical_results(setup, straight, tmp_pat
     assert _files(root / "data") and _files(root / "data") == _files(tmp_path / "b" / "data")
 
 
+@pytest.mark.integration
 def test_stale_partition_files_do_not_leak_into_a_resumed_run(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """A file left in an iteration's partition by another run (another gain's rollouts) is ignored on resume
     and removed when the iteration re-runs."""
     project, out, refs = setup
     _, reference = straight
     args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
-    cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
     partition = tmp_path / "data" / "iter=1" / "maneuver=chandelle"
     first = sorted(partition.glob("*.parquet"))[0]
     stale = partition / "chandelle-vt700-h15000-cg9-it1.parquet"
     stale.write_bytes(first.read_bytes())
-    resumed = cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models")
+    resumed = cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models")
     assert [h["pqr_mse"] for h in resumed["history"]] == [h["pqr_mse"] for h in reference["history"]]
     (tmp_path / "models" / "chandelle" / "iter_1" / "card.json").unlink()  # force iteration 1 to re-run
-    cdagger.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
     assert not stale.exists()
 
 
+@pytest.mark.integration
 def test_held_out_trims_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
     root, result = straight
     final = result["history"][-1]
@@ -151,9 +160,10 @@ def test_held_out_trims_are_evaluated_but_never_trained_on(straight) -> None:  #
     assert trained_on and not any("vt725" in name for name in trained_on)
 
 
+@pytest.mark.integration
 def test_dagger_baseline_mixes_by_beta_through_the_same_code(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     project, out, refs = setup
-    result = cdagger.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
+    result = cdagger_stage.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
                                   tmp_path / "data", tmp_path / "models", method="dagger",
                                   out_recordings=tmp_path / "rec")
     first, second = result["history"][1], result["history"][2]
@@ -163,6 +173,7 @@ def test_dagger_baseline_mixes_by_beta_through_the_same_code(setup, tmp_path: Pa
     assert any(path.endswith("/lambda") and n > 0 for path, n in rows.items())
 
 
+@pytest.mark.system
 @pytest.mark.usefixtures("prefect_harness")
 def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """The real fault: ``pilot cdagger`` killed with SIGKILL inside iteration 2, then run again."""
@@ -174,21 +185,14 @@ def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, 
     command = [sys.executable, "-m", "flows.cli", "cdagger", "--params", str(out / "params.yaml"),
                "--bc-models", str(out / "bc"), "--lake", str(out / "lake"), "--references", str(out / "references"),
                "--data", str(tmp_path / "data"), "--models", str(tmp_path / "models"),
-               "--metrics", str(tmp_path / "metrics.json")]
+               "--metrics", str(tmp_path / "metrics.json"), "--recordings", str(tmp_path / "recordings"),
+               "--reports", str(tmp_path / "reports")]
     first_done = tmp_path / "models" / "chandelle" / "iter_1" / "card.json"
     second_done = tmp_path / "models" / "chandelle" / "iter_2" / "card.json"
-    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               start_new_session=True)
-    deadline = time.monotonic() + 240
-    while not first_done.exists():
-        assert process.poll() is None, process.stderr.read().decode()[-2000:] if process.stderr else ""
-        assert time.monotonic() < deadline, "iteration 1 never finished"
-        time.sleep(0.02)
-    time.sleep(0.5)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    assert process.returncode == -signal.SIGKILL
-    assert not second_done.exists(), "iteration 2 had finished: the kill was not mid-iteration"
+    held = kill_at_hold(command, "cdagger-iteration", 2, tmp_path / "held.json", 240, env=env)
+    # held inside iteration 2: its data partition written, its model not yet
+    assert held["n"] == 2 and first_done.exists() and not second_done.exists()
+    assert any((tmp_path / "data" / "iter=2").rglob("*.parquet"))
     for path in (tmp_path / "data").rglob("*.parquet"):
         pq.read_table(path)  # no partial Parquet under a final name
     finished = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
@@ -204,6 +208,7 @@ def test_kill_minus_nine_mid_iteration_then_resume_matches_uninterrupted(setup, 
     assert final_card["selected_iteration"] == metrics["final"]["iteration"]
 
 
+@pytest.mark.integration
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: no worker process to compare with")
 @pytest.mark.usefixtures("prefect_harness")
 def test_worker_process_and_flow_process_train_the_same_weights(setup, tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
@@ -234,3 +239,46 @@ def test_worker_process_and_flow_process_train_the_same_weights(setup, tmp_path:
     assert _files(tmp_path / "in_turn" / "data") == _files(tmp_path / "worker" / "data")
     assert (json.loads((tmp_path / "in_turn" / "metrics.json").read_text())
             == json.loads((tmp_path / "worker" / "metrics.json").read_text()))
+
+
+@pytest.mark.integration
+@pytest.mark.usefixtures("prefect_harness")
+def test_a_rerun_shows_the_finished_iterations_as_cached_tasks(setup, tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Each iteration is a Prefect task keyed by its input hash: the second run of the flow on the same inputs
+    finds both iterations Cached (and changes no file); the Prefect API lists them by name."""
+    import asyncio
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    from flows.cdagger import cdagger_flow
+
+    _, out, refs = setup
+    monkeypatch.setenv("PILOT_WORKERS", "1")
+    raw = yaml.safe_load((out / "params.yaml").read_text())
+    raw["cdagger"]["seed"] = 7  # inputs of its own: no other test's run has cached these iterations
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    states = []
+    for _ in range(2):
+        states.append(cdagger_flow(params, out / "bc", out / "lake", refs, tmp_path / "data",
+                                   tmp_path / "models", tmp_path / "metrics.json", reports=tmp_path / "reports",
+                                   return_state=True))
+        if len(states) == 1:
+            before = _files(tmp_path / "data")
+
+    async def iteration_states(flow_run_id):  # type: ignore[no-untyped-def]
+        async with get_client() as client:
+            runs = await client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[flow_run_id])))
+        return {r.name: r.state.name for r in runs if "iteration" in r.name}
+
+    async def published():  # type: ignore[no-untyped-def]
+        async with get_client() as client:
+            return await client.read_latest_artifacts()
+
+    first, second = (asyncio.run(iteration_states(s.state_details.flow_run_id)) for s in states)
+    assert first == {"cdagger chandelle iteration 1": "Completed", "cdagger chandelle iteration 2": "Completed"}
+    assert second == {"cdagger chandelle iteration 1": "Cached", "cdagger chandelle iteration 2": "Cached"}
+    assert _files(tmp_path / "data") == before
+    table = {a.key: a.data for a in asyncio.run(published())}["cdagger-results"]
+    assert table == (tmp_path / "reports" / "cdagger.md").read_text() and "| it2 |" in table

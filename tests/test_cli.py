@@ -1,4 +1,4 @@
-"""The ``pilot`` command: JSON shapes of DESIGN.md, one-line errors, nothing half-written."""
+"""The ``pilot`` command: its documented JSON shapes (docs/cli.md), one-line errors, nothing half-written."""
 
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ def _json(args: list[str]) -> dict:
     return json.loads(result.stdout)
 
 
+@pytest.mark.unit
 def test_trim_json_shape_and_values(repo_root: Path) -> None:
     out = _json(["trim", "--vt-fps", "502", "--h-ft", "0", "--xcg", "0.3", "--turn-rate-rps", "0.3",
                  "--params", str(repo_root / "params.yaml"), "--json"])
@@ -36,6 +37,7 @@ def test_trim_json_shape_and_values(repo_root: Path) -> None:
     assert out["phi_rad"] == pytest.approx(1.367, abs=5e-4)
 
 
+@pytest.mark.unit
 def test_trim_that_cannot_be_trimmed_exits_nonzero(repo_root: Path) -> None:
     result = runner.invoke(app, ["trim", "--vt-fps", "100", "--h-ft", "0", "--json",
                                  "--params", str(repo_root / "params.yaml")])
@@ -52,6 +54,7 @@ def _controls(path: Path, t: np.ndarray, **overrides: np.ndarray) -> Path:
     return path
 
 
+@pytest.mark.data
 def test_sim_writes_the_18_column_table_deterministically(tmp_path: Path, repo_root: Path) -> None:
     t = np.arange(0.0, 3.0, 0.05)
     inputs = _controls(tmp_path / "controls.parquet", t, aileron_deg=np.where(t < 1.0, 3.0, 0.0))
@@ -71,6 +74,7 @@ def test_sim_writes_the_18_column_table_deterministically(tmp_path: Path, repo_r
     assert meta["aircraft_params_hash"] == "a3e8c400f27446aa" and meta["producer"] == "pilot sim"
 
 
+@pytest.mark.data
 @pytest.mark.parametrize(
     ("problem", "message"),
     [
@@ -79,6 +83,7 @@ def test_sim_writes_the_18_column_table_deterministically(tmp_path: Path, repo_r
         ("time", "column t_s row 2: times must increase strictly"),
         ("column", "missing column(s) rudder_deg"),
         ("throttle", "column throttle row 0: 1.5 is outside [0, 1]"),
+        ("repeated", "column throttle: name repeated at positions 2 and 3"),
     ],
 )
 def test_sim_refuses_bad_inputs_and_writes_nothing(tmp_path: Path, problem: str, message: str) -> None:
@@ -96,6 +101,10 @@ def test_sim_refuses_bad_inputs_and_writes_nothing(tmp_path: Path, problem: str,
         pq.write_table(pa.table({"t_s": t, "throttle": t * 0, "elevator_deg": t * 0, "aileron_deg": t * 0}), inputs)
     elif problem == "throttle":
         _controls(inputs, t, throttle=np.full(t.size, 1.5))
+    elif problem == "repeated":
+        inputs = tmp_path / "controls.csv"
+        rows = "\n".join(f"{v:.1f},0.5,0.5,0,0,0" for v in t)
+        inputs.write_text(f"t_s,throttle,throttle,elevator_deg,aileron_deg,rudder_deg\n{rows}\n")
     out = tmp_path / "states.parquet"
     result = runner.invoke(app, ["sim", "--vt-fps", "700", "--h-ft", "15000", "--inputs", str(inputs),
                                  "--out", str(out)])
@@ -105,12 +114,14 @@ def test_sim_refuses_bad_inputs_and_writes_nothing(tmp_path: Path, problem: str,
     assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
 
 
+@pytest.mark.unit
 def test_unknown_aircraft_is_refused() -> None:
     result = runner.invoke(app, ["trim", "--vt-fps", "600", "--h-ft", "1000", "--aircraft", "f-16"])
     assert result.exit_code == 2
     assert "unknown aircraft 'f-16'" in result.stderr
 
 
+@pytest.mark.integration
 def test_bench_sim_json_shape(repo_root: Path) -> None:
     """A smoke run of the benchmark on tiny budgets: shape and internal consistency, not speed."""
     out = _json(["bench", "sim", "--sizes", "1,64", "--min-seconds", "0.02", "--json",
@@ -125,6 +136,7 @@ def test_bench_sim_json_shape(repo_root: Path) -> None:
     assert all(row["aircraft_steps_per_s"] > 0 for row in out["jsbsim_interface"])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,9 +17,9 @@ from typer.testing import CliRunner
 
 from flows.cli import app
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.config import load_params
 from pilotcore.control.recording import record, write_recorded
 from pilotcore.data.demos import Limits, validate
+from pilotcore.stages.project import load_params
 
 runner = CliRunner()
 LIMITS = Limits()
@@ -26,7 +28,8 @@ LIMITS = Limits()
 @pytest.fixture(scope="module")
 def good_demo(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
     project = load_params(repo_root / "params.yaml")
-    flight, meta = record(make_aircraft("source", project), "split_s", 750.0, 15_000.0, project.demos.pilot, 1, 0.05)
+    source = make_aircraft("source", project.fleet)
+    flight, meta = record(source, "split_s", 750.0, 15_000.0, project.demos.pilot, 1, 0.05)
     return write_recorded(flight, meta, tmp_path_factory.mktemp("good") / "demo.parquet", LIMITS)
 
 
@@ -120,6 +123,7 @@ CASES: list[tuple[str, Callable[[Path, Path], Path], str]] = [
 ]
 
 
+@pytest.mark.data
 @pytest.mark.parametrize(("name", "make", "message"), CASES, ids=[c[0] for c in CASES])
 def test_malformed_demo_is_rejected_with_the_right_message(good_demo: Path, tmp_path: Path, name: str,
                                                            make: Callable[[Path, Path], Path], message: str) -> None:
@@ -133,10 +137,85 @@ def test_malformed_demo_is_rejected_with_the_right_message(good_demo: Path, tmp_
     assert message in result.stderr
 
 
+@pytest.mark.data
 def test_corpus_has_at_least_twenty_classes() -> None:
     assert len(CASES) >= 20
 
 
+def _csv(good: Path, out: Path, header: Callable[[str], str], row: Callable[[int, str], str]) -> Path:
+    """The good demonstration as CSV text (header line, then one line per row), each line rewritten."""
+    plain = out.with_name("plain.csv")
+    pacsv.write_csv(pq.read_table(good), plain)
+    first, *rows = plain.read_text().splitlines()
+    out.write_text("\n".join([header(first), *(row(i, line) for i, line in enumerate(rows))]) + "\n")
+    return out
+
+
+def _repeated_parquet(good: Path, out: Path) -> Path:
+    table = pq.read_table(good)
+    pq.write_table(pa.Table.from_arrays([*table.columns, table.column("alpha_rad")],
+                                        names=[*table.column_names, "alpha_rad"]), out)
+    return out
+
+
+HEADER_CASES: list[tuple[str, Callable[[Path, Path], Path], str]] = [
+    ("repeated name csv", lambda g, d: _csv(g, d / "twice.csv", lambda h: h + ',"alpha_rad"',
+                                            lambda i, r: f"{r},{r.split(',')[2]}"),
+     "column alpha_rad: name repeated at positions 3 and 20"),
+    ("blank name csv", lambda g, d: _csv(g, d / "blank.csv", lambda h: '"",' + h, lambda i, r: f"{i},{r}"),
+     "column at position 1: blank name"),
+    ("pandas unnamed csv", lambda g, d: _csv(g, d / "unnamed.csv", lambda h: '"Unnamed: 0",' + h,
+                                             lambda i, r: f"{i},{r}"),
+     "column 'Unnamed: 0' at position 1: unnamed column (pandas' name for a blank header cell - a saved index?)"),
+    ("unnamed extra values csv", lambda g, d: _csv(g, d / "trailing.csv", lambda h: h, lambda i, r: r + ","),
+     "column at position 20: no name in the header (the header names 19 columns, every row has 20 values)"),
+    ("header longer than rows csv", lambda g, d: _csv(g, d / "long.csv", lambda h: h + ',"wind_kts"',
+                                                      lambda i, r: r),
+     "column wind_kts at position 20: no values in any row (the header names 20 columns, every row has 19 values)"),
+    ("repeated name parquet", lambda g, d: _repeated_parquet(g, d / "twice.parquet"),
+     "column alpha_rad: name repeated at positions 3 and 20"),
+]
+
+
+@pytest.mark.data
+@pytest.mark.parametrize(("name", "make", "message"), HEADER_CASES, ids=[c[0] for c in HEADER_CASES])
+def test_malformed_header_is_one_line_naming_file_and_column(good_demo: Path, tmp_path: Path, repo_root: Path,
+                                                              name: str, make: Callable[[Path, Path], Path],
+                                                              message: str) -> None:
+    path = make(good_demo, tmp_path)
+    line = f"{path}: {message}"
+    assert validate(path, LIMITS) == [line], name
+    result = runner.invoke(app, ["demos", "validate", str(path), "--params", str(repo_root / "params.yaml")])
+    assert result.exit_code == 1, result.output
+    assert isinstance(result.exception, SystemExit), result.exception  # not a KeyError or ArrowInvalid
+    assert result.stderr == line + "\n" and "Traceback" not in result.output
+    assert result.stdout == "0 of 1 files valid\n"
+
+
+@pytest.mark.system
+def test_repeated_csv_header_through_the_real_cli(good_demo: Path, tmp_path: Path, repo_root: Path) -> None:
+    """`pilot demos validate` in a process of its own: one line, exit 1 (a problem found), no traceback; ingest
+    (`pilot references`) refuses the same file with that line as its one error line, exit 2."""
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    path = HEADER_CASES[0][1](good_demo, folder)
+    line = f"{path}: column alpha_rad: name repeated at positions 3 and 20"
+    done = subprocess.run([sys.executable, "-m", "flows.cli", "demos", "validate", str(path), "--params",
+                           str(repo_root / "params.yaml")], cwd=repo_root, capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert done.returncode == 1, done.stderr
+    assert done.stderr == line + "\n" and "Traceback" not in done.stdout + done.stderr
+    (folder / "plain.csv").unlink()  # _csv's intermediate file, a valid demonstration
+    out = tmp_path / "refs"
+    done = subprocess.run([sys.executable, "-m", "flows.cli", "references", "--demos", str(folder), "--out", str(out),
+                           "--params", str(repo_root / "params.yaml")], cwd=repo_root, capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f"error: {line}\n" and "Traceback" not in done.stdout + done.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.data
 def test_good_demo_passes_as_parquet_and_as_csv(good_demo: Path, tmp_path: Path) -> None:
     assert validate(good_demo, LIMITS) == []
     csv = tmp_path / "demo.csv"
@@ -144,6 +223,7 @@ def test_good_demo_passes_as_parquet_and_as_csv(good_demo: Path, tmp_path: Path)
     assert validate(csv, LIMITS) == []
 
 
+@pytest.mark.data
 def test_shipped_demos_pass_validation(repo_root: Path) -> None:
     demos = sorted((repo_root / "datasets" / "demos").glob("*.parquet"))
     assert len(demos) == 6, "run `dvc pull datasets.dvc` (make test does)"
@@ -155,6 +235,7 @@ def test_shipped_demos_pass_validation(repo_root: Path) -> None:
     assert json.loads(meta)["producer"] == "synthetic-pilot"
 
 
+@pytest.mark.data
 def test_nothing_invalid_enters_the_lake(good_demo: Path, tmp_path: Path) -> None:
     demos = tmp_path / "demos"
     demos.mkdir()
@@ -167,6 +248,7 @@ def test_nothing_invalid_enters_the_lake(good_demo: Path, tmp_path: Path) -> Non
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.data
 def test_an_incomplete_flight_is_not_written(tmp_path: Path, repo_root: Path) -> None:
     out = tmp_path / "demo.parquet"
     result = runner.invoke(app, ["demos", "record", "--aircraft", "source", "--maneuver", "split_s",

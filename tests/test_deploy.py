@@ -34,6 +34,7 @@ def _wait(predicate, seconds: float, what: str) -> None:  # type: ignore[no-unty
     raise AssertionError(f"timed out after {seconds:g} s waiting for {what}")
 
 
+@pytest.mark.unit
 def test_watch_hash_follows_the_aircraft_section_and_the_models(repo_root: Path, tmp_path: Path) -> None:
     shutil.copy(repo_root / "params.yaml", tmp_path / "params.yaml")
     first = deploy.watch_hash(tmp_path)
@@ -79,6 +80,7 @@ def _completed_runs(api: str) -> list[dict]:  # type: ignore[type-arg]
     return list(httpx.post(f"{api}/flow_runs/filter", json=body, timeout=5).json())
 
 
+@pytest.mark.system
 def test_parameter_change_triggers_readapt_on_a_real_server(server, repo_root: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     api, env = server
     project = tmp_path / "project"
@@ -112,12 +114,13 @@ def test_parameter_change_triggers_readapt_on_a_real_server(server, repo_root: P
             runner.wait()
 
 
+@pytest.mark.system
 def test_sweep_on_a_dask_cluster_against_the_real_server(server, repo_root: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """`pilot sweep` on a 2-worker Dask LocalCluster, reporting to the real server, writes the same lake as on
     threads, and the server holds its COMPLETED flow run."""
-    from pilotcore.config import load_params
     from pilotcore.data.demos import Limits
     from pilotcore.maneuvers.reference import write_references
+    from pilotcore.stages.project import load_params
 
     api, env = server
     raw = yaml.safe_load((repo_root / "params.yaml").read_text())

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pilotcore.aircraft.envelope import departure_reason
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+
+pytestmark = pytest.mark.unit
 
 
 def _row(**values: float) -> np.ndarray:

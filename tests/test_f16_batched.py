@@ -10,6 +10,8 @@ from pilotcore.aircraft.params import AircraftParams, ParamIndex
 from pilotcore.aircraft.source import normalise_controls
 from pilotcore.aircraft.state import StateIndex
 
+pytestmark = pytest.mark.physics
+
 N = 400
 
 

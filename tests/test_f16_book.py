@@ -1,4 +1,4 @@
-"""Physics tier: the source F-16 against the published numbers of Stevens & Lewis (../shared/reference)."""
+"""Physics tier: the source F-16 against the published numbers of Stevens & Lewis (Appendix A, NASA TP-1538)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ from pilotcore.aircraft.source import SourceAircraft, normalise_controls
 from pilotcore.aircraft.state import StateIndex
 from pilotcore.aircraft.trim import trim
 from pilotcore.units import DEG_PER_RAD
+
+pytestmark = pytest.mark.physics
 
 # Table 3.5-2: one derivative evaluation at xcg = 0.4.
 X_352 = [500.0, 0.5, -0.2, -1.0, 1.0, -1.0, 0.7, -0.8, 0.9, 1000.0, 900.0, 10000.0, 90.0]
@@ -178,4 +180,5 @@ def test_example_3_6_2_held_180_s() -> None:
     turn_rate = np.diff(early[:, StateIndex.PSI_RAD])
     np.testing.assert_allclose(turn_rate, 0.3, rtol=2e-4)
     assert np.all(np.isfinite(states))
-    assert np.max(np.abs(states[:, StateIndex.VT_FPS] - 502.0)) > 50.0  # the divergence reported in README
+    # The divergence reported in README; measured max |vt - 502| = 395 ft/s (+370 ft/s, +5,430 ft at 180 s).
+    assert 340.0 < np.max(np.abs(states[:, StateIndex.VT_FPS] - 502.0)) < 450.0  # regression check, ~+-14 %

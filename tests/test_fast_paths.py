@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from pilotcore.aircraft.envelope import departed, departure_reason
@@ -16,6 +17,8 @@ from pilotcore.learn.policy import (
     features_from_table,
     features_from_windows,
 )
+
+pytestmark = pytest.mark.unit
 
 
 def test_commands_alone_are_the_forward_commands_bit_for_bit() -> None:

@@ -22,12 +22,12 @@ from conftest import BIN, project_copy
 from pilotcore import maneuvers
 from pilotcore.aircraft.source import SourceAircraft
 from pilotcore.aircraft.trim import trim
-from pilotcore.config import load_params, source_params
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS
 from pilotcore.evaluate.rollout import NDIPolicy, fly_reference
-from pilotcore.learn import sweep
-from pilotcore.maneuvers.reference import write_references
+from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
+from pilotcore.stages import sweep
+from pilotcore.stages.project import load_params, source_params
 
 FILE_LIMIT_BYTES = 20_000
 """RLIMIT_FSIZE for the "disk full" runs: every Parquet file the stages write is larger."""
@@ -56,6 +56,7 @@ def _one_line_refusal(done: subprocess.CompletedProcess[str], *needles: str) -> 
         assert needle in lines[0], lines[0]
 
 
+@pytest.mark.system
 def test_two_dvc_repro_at_once_the_second_is_refused_and_the_first_finishes(repo_root: Path, tmp_path: Path) -> None:
     """DVC locks per output while a stage runs: a second ``dvc repro`` that needs a stage being run is refused
     in one line and changes nothing; the first finishes and records its stage."""
@@ -89,6 +90,7 @@ def test_two_dvc_repro_at_once_the_second_is_refused_and_the_first_finishes(repo
     assert "hold" in yaml.safe_load((work / "dvc.lock").read_text())["stages"]
 
 
+@pytest.mark.system
 def test_full_disk_while_writing_references_is_one_line_and_inputs_are_untouched(repo_root: Path,
                                                                                    tmp_path: Path) -> None:
     demos = repo_root / "datasets" / "demos"
@@ -102,6 +104,7 @@ def test_full_disk_while_writing_references_is_one_line_and_inputs_are_untouched
     assert not out.exists() or not list(out.iterdir()), "a partial file was left in the output folder"
 
 
+@pytest.mark.system
 @pytest.mark.usefixtures("prefect_harness")
 def test_full_disk_while_writing_the_lake_leaves_no_lake_and_no_staging(repo_root: Path, tmp_path: Path) -> None:
     """The sweep flies under a Prefect flow; the lake write fails: one line, no lake, no ``.tmp-*`` staging."""
@@ -127,6 +130,7 @@ def test_full_disk_while_writing_the_lake_leaves_no_lake_and_no_staging(repo_roo
     assert not list(tmp_path.glob(".tmp-*")), "the lake's staging folder was left behind"
 
 
+@pytest.mark.system
 def test_unwritable_output_folder_is_one_line(repo_root: Path, tmp_path: Path) -> None:
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the output folder should be")
@@ -164,13 +168,14 @@ class _Blowup:
         return commands, lam
 
 
+@pytest.mark.integration
 def test_nan_mid_rollout_is_terminated_with_its_reason_and_never_enters_the_lake(repo_root: Path,
                                                                                   tmp_path: Path) -> None:
     project = load_params(repo_root / "params.yaml")
     refs = tmp_path / "references"
     write_references(sorted((repo_root / "datasets" / "demos").glob("split_s*.parquet")), refs, project.references,
                      Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples))
-    reference = sweep.load_reference(sweep.reference_path(refs, project, "split_s"))
+    reference = load_reference(reference_path(refs, project.sweep.demo_trim, "split_s"))
     params = source_params(project)
     aircraft = SourceAircraft(params, project.sim.dt_s)
     aircraft.reset(trim(params, np.array([700.0, 750.0]), np.array([15000.0, 15000.0])))
@@ -181,7 +186,7 @@ def test_nan_mid_rollout_is_terminated_with_its_reason_and_never_enters_the_lake
     assert not blown.completed and blown.terminated_reason, blown
     assert "finite" in blown.terminated_reason or "departed" in blown.terminated_reason, blown.terminated_reason
     assert np.isfinite(blown.table[:, :N_OBSERVATION_COLUMNS]).all(), "a NaN row was kept in the rollout table"
-    assert blown.duration_s < 3.0
+    assert blown.duration_s < 2.1  # measured 1.95 s (NaN commands from 2.0 s on); regression check
     assert fine.completed, fine.completion_reasons
     sweep.write_lake(project, {"split_s": rollouts}, tmp_path / "lake", tmp_path / "m.json", tmp_path / "r.md",
                      tmp_path / "s.rrd", refs)

@@ -8,8 +8,10 @@ import pytest
 import yaml
 
 from pilotcore.aircraft.params import AircraftParams
-from pilotcore.config import load_params, source_params
 from pilotcore.errors import ConfigError
+from pilotcore.stages.project import load_params, source_params
+
+pytestmark = pytest.mark.unit
 
 
 def test_content_hash_is_stable_and_sensitive() -> None:
@@ -54,7 +56,7 @@ def test_project_params_yaml_is_valid(repo_root: Path) -> None:
 def test_paper_profile_is_valid_and_is_the_papers_grid_and_model(repo_root: Path) -> None:
     from pilotcore.learn.policy import PolicyArchitecture
 
-    project = load_params(repo_root / "params-paper.yaml")
+    project = load_params(repo_root / "params.yaml", overlay=repo_root / "params-paper.yaml")
     assert len(project.sweep.grid.points()) == 56  # 7 airspeeds x 8 altitudes, as the paper's Step 0
     assert project.bc.architecture == PolicyArchitecture()  # the paper-sized composite autoencoder
     assert project.adapt.env.c_rl == 0.1 and project.tl.epochs == 2000 and project.tl.learning_rate == 5e-5

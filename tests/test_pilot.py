@@ -10,9 +10,11 @@ import pytest
 
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.config import load_params
 from pilotcore.control.pilot import SyntheticPilot, fly
 from pilotcore.data.schema import ObsIndex
+from pilotcore.stages.project import load_params
+
+pytestmark = pytest.mark.unit
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +26,8 @@ def project(repo_root: Path):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("maneuver", ["split_s", "chandelle"])
 def test_pilot_completes_every_demo_maneuver(project, aircraft: str, maneuver: str) -> None:  # type: ignore[no-untyped-def]
     for vt, h in project.demos.trims():
-        flight = fly(make_aircraft(aircraft, project), maneuvers.get(maneuver), vt, h, project.demos.pilot, seed=5,
+        plane = make_aircraft(aircraft, project.fleet)
+        flight = fly(plane, maneuvers.get(maneuver), vt, h, project.demos.pilot, seed=5,
                      control_dt_s=project.demos.sample_dt_s)
         assert flight.assessment.completed, (aircraft, maneuver, vt, h, flight.assessment.reasons, flight.departed)
         assert not flight.departed
@@ -33,7 +36,7 @@ def test_pilot_completes_every_demo_maneuver(project, aircraft: str, maneuver: s
 
 def test_same_seed_same_flight_other_seed_other_tremor(project) -> None:  # type: ignore[no-untyped-def]
     def run(seed: int) -> np.ndarray:
-        return fly(make_aircraft("target", project), maneuvers.SPLIT_S, 750.0, 15_000.0, project.demos.pilot,
+        return fly(make_aircraft("target", project.fleet), maneuvers.SPLIT_S, 750.0, 15_000.0, project.demos.pilot,
                    seed=seed).table
 
     a, b, c = run(1), run(1), run(2)
@@ -65,7 +68,7 @@ def test_pilot_reacts_after_its_reaction_delay_through_a_lag(project) -> None:  
 
 
 def test_assessment_rejects_a_maneuver_not_flown(project) -> None:  # type: ignore[no-untyped-def]
-    aircraft = make_aircraft("source", project)
+    aircraft = make_aircraft("source", project.fleet)
     aircraft.reset_to(750.0, 15_000.0)
     rows = []
     for _ in range(200):

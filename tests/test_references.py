@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers.reference import ReferenceConfig, extract, gaussian_smooth
+
+pytestmark = pytest.mark.data
 
 
 def _demo(t: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -27,11 +30,11 @@ def test_slow_signal_passes_without_lag_and_tremor_is_removed() -> None:
     assert grid[0] == 0.0 and abs(grid[-1] - t[-1]) < 0.01
     truth = 0.3 * np.sin(2 * np.pi * 0.1 * grid)
     inner = (grid > 1.0) & (grid < 19.0)
-    assert np.max(np.abs(ref[inner, 2] - truth[inner])) < 3e-3  # no lag: zero-phase
+    assert np.max(np.abs(ref[inner, 2] - truth[inner])) < 7.5e-4  # no lag: zero-phase; measured 6.27e-4
     np.testing.assert_allclose(ref[:, 1], -ref[:, 2])
     np.testing.assert_allclose(ref[:, 4], 0.5)
     dq = 0.3 * 2 * np.pi * 0.1 * np.cos(2 * np.pi * 0.1 * grid)
-    assert np.max(np.abs(ref[inner, 6] - dq[inner])) < 5e-3
+    assert np.max(np.abs(ref[inner, 6] - dq[inner])) < 2.2e-3  # measured 1.83e-3; regression check
 
 
 def test_smoothing_zero_is_identity_and_preserves_constants() -> None:

@@ -11,19 +11,23 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import kill_at_hold
 from gymnasium.utils.env_checker import check_env
 
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.config import load_params
+from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import evaluate_points
-from pilotcore.learn import adapt, env, residual, transfer
+from pilotcore.learn import env, residual, transfer
 from pilotcore.learn.bc import TorchPolicy, normaliser
+from pilotcore.learn.load import load_policy
 from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, save_model
 from pilotcore.maneuvers import SPLIT_S
 from pilotcore.maneuvers.reference import write_references
+from pilotcore.stages import adapt
+from pilotcore.stages.project import load_params
 
 TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
 
@@ -31,7 +35,7 @@ TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decode
 @pytest.fixture(scope="module")
 def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
     """A tiny base policy fitted briefly on the target demo, and the split-S references."""
-    from pilotcore.learn.sweep import load_reference
+    from pilotcore.maneuvers.reference import load_reference
 
     out = tmp_path_factory.mktemp("residual")
     project = load_params(repo_root / "params.yaml")
@@ -51,20 +55,22 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
 
 
 def _env(project, model, reference, c_rl: float = 0.1, aircraft: str = "target"):  # type: ignore[no-untyped-def]
-    return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project), reference, [(750.0, 15000.0)],
+    return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project.fleet), reference, [(750.0, 15000.0)],
                                    TorchPolicy(model), env.EnvConfig(c_rl=c_rl))
 
 
+@pytest.mark.integration
 def test_env_passes_check_env_and_is_registered(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
     check_env(_env(project, model, reference), skip_render_check=True)
     env.register()
-    made = gym.make(env.ENV_ID, make_aircraft=lambda: make_aircraft("target", project), reference=reference,
+    made = gym.make(env.ENV_ID, make_aircraft=lambda: make_aircraft("target", project.fleet), reference=reference,
                     trims=[(750.0, 15000.0)], base_policy=TorchPolicy(model))
     obs, _ = made.reset(seed=0)
     assert obs.shape == (env.N_OBSERVATIONS,) and np.all(np.abs(obs) <= 1.0)
 
 
+@pytest.mark.integration
 def test_same_seed_same_episode_and_reward_is_the_papers(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
     actions = np.random.default_rng(1).uniform(-1, 1, (40, 4)).astype(np.float32)
@@ -84,6 +90,7 @@ def test_same_seed_same_episode_and_reward_is_the_papers(setup) -> None:  # type
     assert np.array_equal(traces[0], traces[1])
 
 
+@pytest.mark.integration
 def test_env_terminates_on_deviation_with_a_reason(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
     e = _env(project, model, reference, c_rl=1.0)
@@ -96,6 +103,7 @@ def test_env_terminates_on_deviation_with_a_reason(setup) -> None:  # type: igno
     assert "deviation" in info["reason"] or "departed" in info["reason"]
 
 
+@pytest.mark.integration
 def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
     config = dataclasses.replace(project.adapt, threads=1, batch_size=8, critic_only_updates=0)
@@ -135,6 +143,7 @@ def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(s
     assert not same(start, snapshot(held.actor))
 
 
+@pytest.mark.unit
 def test_ou_noise_decays_per_step() -> None:
     noise = residual.DecayingOUNoise(4, std=0.1, theta=0.15, dt=0.05, decay=0.5, seed=0)
     for _ in range(60):
@@ -143,6 +152,7 @@ def test_ou_noise_decays_per_step() -> None:
     assert np.allclose(noise() - before * (1 - 0.15 * 0.05), 0.0, atol=1e-12)  # sigma 0.1 * 0.5**60 ~ 0
 
 
+@pytest.mark.integration
 def test_evaluator_controller_flies_exactly_what_the_env_flies(setup) -> None:  # type: ignore[no-untyped-def]
     project, _, _, model, reference = setup
     torch.manual_seed(5)
@@ -161,12 +171,13 @@ def test_evaluator_controller_flies_exactly_what_the_env_flies(setup) -> None:  
         if terminated or truncated:
             break
     controller = residual.ResidualController(TorchPolicy(model), actor, reference, config)
-    run = evaluate_points(make_aircraft("target", project), controller, reference, SPLIT_S, project.evaluate,
+    run = evaluate_points(make_aircraft("target", project.fleet), controller, reference, SPLIT_S, project.evaluate,
                           [(750.0, 15000.0)])[0]
     flown = run.table[1 : len(rates) + 1, ObsIndex.P_RPS : ObsIndex.R_RPS + 1]
     assert np.allclose(flown, np.array(rates)[: len(flown)], atol=1e-9)
 
 
+@pytest.mark.integration
 def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     project, out, refs, _, reference = setup
     project = dataclasses.replace(
@@ -192,9 +203,9 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert scratch_card["evaluations"] != evaluations, "the scratch card repeats the TL+TD3 run's evaluations"
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
-    controller, card = adapt.residual_controller(directory, reference)
+    controller, card = load_policy(directory, reference, project.evaluate.sample_dt_s)
     assert card["base"]["path"] == str(out / "tl" / "split_s")
-    again = evaluate_points(make_aircraft("updated_target", project), controller, reference, SPLIT_S,
+    again = evaluate_points(make_aircraft("updated_target", project.fleet), controller, reference, SPLIT_S,
                             project.evaluate, [(750.0, 15000.0)])[0]  # what `pilot eval --policy DIR` flies
     assert again.metrics["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-9)
     td3 = residual.load_td3(directory, models_root=tmp_path / "models")  # the SB3 zip, hash-checked
@@ -226,11 +237,11 @@ from pathlib import Path
 import torch
 
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.config import load_params
+from pilotcore.stages.project import load_params
 from pilotcore.learn import env, residual
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.policy import load_model
-from pilotcore.learn.sweep import load_reference
+from pilotcore.maneuvers.reference import load_reference
 
 params, base_dir, reference_file, checkpoint, out = sys.argv[1:6]
 project = load_params(Path(params))
@@ -238,7 +249,8 @@ config = dataclasses.replace(project.adapt, timesteps=1200, warmup_steps=100, ev
                              net_arch=(32, 32), threads=1, buffer_size=5000)
 base = TorchPolicy(load_model(Path(base_dir))[0])
 reference = load_reference(Path(reference_file))
-make_env = lambda: env.ManeuverTrackingEnv(lambda: make_aircraft("updated_target", project), reference,  # noqa: E731
+updated = project.fleet
+make_env = lambda: env.ManeuverTrackingEnv(lambda: make_aircraft("updated_target", updated), reference,  # noqa: E731
                                            [(750.0, 15000.0)], base, config.env)
 model, curves, _ = residual.train(make_env, config, "kill-test", Path(checkpoint) if checkpoint != "-" else None,
                                   key="test", checkpoint_every_s=0.0)
@@ -247,15 +259,13 @@ Path(out + ".json").write_text(json.dumps(curves))
 """
 
 
+@pytest.mark.system
 def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setup, repo_root: Path,  # type: ignore[no-untyped-def]
                                                                             tmp_path: Path) -> None:
     """TD3 training killed with SIGKILL part-way, run again: it resumes at the last episode boundary and ends
     with the same networks (actor, critic, targets) and the same curves as a run never interrupted."""
-    import os
-    import signal
     import subprocess
     import sys
-    import time
 
     _, out, refs, _, _ = setup
     args = [str(repo_root / "params.yaml"), str(out / "tl" / "split_s"), str(refs / "split_s_vt750_h15000.parquet")]
@@ -264,19 +274,11 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
     assert base.returncode == 0, base.stderr[-2000:]
     ckpt = tmp_path / "ckpt" / "td3.pt"
     command = [sys.executable, "-c", _TD3_TRAINING, *args, str(ckpt), str(tmp_path / "resumed.pt")]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 240
-    while True:
-        assert process.poll() is None, "training ended before it could be killed"
-        assert time.monotonic() < deadline, "no checkpoint past step 300 in 240 s"
-        if ckpt.exists() and torch.load(ckpt, weights_only=True)["num_timesteps"] >= 300:
-            break
-        time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    assert process.returncode == -signal.SIGKILL and not (tmp_path / "resumed.pt").exists()
+    held = kill_at_hold(command, "td3-step", 300, tmp_path / "held.json", 240)
+    assert not (tmp_path / "resumed.pt").exists()
     state = torch.load(ckpt, weights_only=True)
-    assert not state["finished"] and state["num_timesteps"] < 1200
+    # held at the first episode-boundary checkpoint past step 300: that is the state on disk
+    assert not state["finished"] and state["num_timesteps"] == held["n"] and 300 <= held["n"] < 1200
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
     assert f"resumed from {ckpt} at step {state['num_timesteps']}" in finished.stderr
@@ -289,15 +291,16 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
     assert torch.load(ckpt, weights_only=True)["finished"]
 
 
+@pytest.mark.physics
 def test_the_default_ndi_misses_the_chandelle_on_the_updated_target_and_doubled_gains_complete_it(
         repo_root: Path, tmp_path: Path) -> None:
     """How tight the Chandelle's criterion is (README, "Residual TD3"): the NDI built on the source model tracks
     the updated target to PQR-MSE 5e-4 and misses it (heading 160 deg, bank -22 deg at exit); with its gains
     doubled it tracks to 1.4e-4 and completes. TL flies at 1.9e-2 there."""
-    from pilotcore.config import source_params
     from pilotcore.evaluate.rollout import fly_point
-    from pilotcore.learn.sweep import load_reference
     from pilotcore.maneuvers import CHANDELLE
+    from pilotcore.maneuvers.reference import load_reference
+    from pilotcore.stages.project import source_params
 
     project = load_params(repo_root / "params.yaml")
     write_references([repo_root / "datasets" / "demos" / "chandelle_vt750_h15000.parquet"], tmp_path,
@@ -308,8 +311,8 @@ def test_the_default_ndi_misses_the_chandelle_on_the_updated_target_and_doubled_
     for scale in (1.0, 2.0):
         ndi = dataclasses.replace(project.ndi, **{k: scale * getattr(project.ndi, k) for k in (
             "kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")})
-        runs[scale] = fly_point(make_aircraft("updated_target", project),
-                                residual.SourceModelNDI(ndi, source_params(project)), reference, CHANDELLE,
+        runs[scale] = fly_point(make_aircraft("updated_target", project.fleet),
+                                SourceModelNDI(ndi, source_params(project)), reference, CHANDELLE,
                                 project.evaluate, (750.0, 15000.0))
     assert not runs[1.0].completed and runs[2.0].completed, {s: r.completion_reasons for s, r in runs.items()}
     assert runs[2.0].metrics["pqr_mse"] < 0.5 * runs[1.0].metrics["pqr_mse"] < 5e-4

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import yaml
 from conftest import BIN, project_copy, run_cmd
+
+pytestmark = pytest.mark.system
 
 
 def _param_changed(work: Path) -> set[str]:

@@ -9,8 +9,10 @@ import yaml
 from typer.testing import CliRunner
 
 from flows.cli import app
-from pilotcore.config import load_params
 from pilotcore.errors import ConfigError
+from pilotcore.stages.project import load_params
+
+pytestmark = pytest.mark.unit
 
 runner = CliRunner()
 

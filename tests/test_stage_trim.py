@@ -5,10 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import polars as pl
+import pytest
 import yaml
 from conftest import BIN, project_copy, run_cmd
 
 from pilotcore.data.io import read_metadata
+
+pytestmark = pytest.mark.system
 
 
 def test_fresh_clone_pulls_the_demonstrations_offline(repo_root: Path, tmp_path: Path) -> None:

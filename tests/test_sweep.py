@@ -12,16 +12,17 @@ import numpy as np
 import polars as pl
 import pyarrow.parquet as pq
 import pytest
+from conftest import kill_at_hold
 from typer.testing import CliRunner
 
 from flows.cli import app
 from flows.sweep import sweep_flow_for
-from pilotcore.config import GridConfig, load_params
 from pilotcore.data.demos import Limits
 from pilotcore.data.io import read_metadata
-from pilotcore.learn.sweep import ROLLOUT_COLUMNS
 from pilotcore.maneuvers.reference import write_references
 from pilotcore.record import read_entity_rows
+from pilotcore.stages.project import GridConfig, load_params
+from pilotcore.stages.sweep import ROLLOUT_COLUMNS
 
 runner = CliRunner()
 
@@ -51,16 +52,20 @@ def lake(prefect_harness: None, repo_root: Path, references: Path, tmp_path_fact
     return out
 
 
+@pytest.mark.integration
 def test_ndi_tracks_the_demos_far_better_than_the_paper_learned_policies(lake: Path) -> None:
     metrics = json.loads((lake / "sweep.json").read_text())
     for maneuver in ("split_s", "chandelle"):
         at_ref = metrics[maneuver]["at_750_15000"]
         assert at_ref["completed"]
-        # Goal < 1e-3 rad^2/s^2 (paper's best learned: 0.0111 split-S, 0.00491 chandelle). Measured 1.2e-4, 6.9e-5.
+        # Goal < 1e-3 rad^2/s^2 (paper's best learned: 0.0111 split-S, 0.00491 chandelle).
         assert at_ref["pqr_mse"] < 1e-3
+        # Regression check: measured 1.24e-4 split-S, 6.94e-5 chandelle; ~1.6x headroom (closed loop, other CPUs).
+        assert at_ref["pqr_mse"] < {"split_s": 2.0e-4, "chandelle": 1.2e-4}[maneuver]
         assert metrics[maneuver]["completed"] == 2
 
 
+@pytest.mark.integration
 def test_untrimmable_point_is_excluded_with_its_reason(lake: Path) -> None:
     metrics = json.loads((lake / "sweep.json").read_text())
     for maneuver in ("split_s", "chandelle"):
@@ -70,6 +75,7 @@ def test_untrimmable_point_is_excluded_with_its_reason(lake: Path) -> None:
         assert not (lake / "lake" / f"maneuver={maneuver}" / "vt=150").exists()
 
 
+@pytest.mark.integration
 def test_lake_schema_units_partitions_and_no_nan(lake: Path) -> None:
     frame = pl.scan_parquet(str(lake / "lake" / "**" / "*.parquet"), hive_partitioning=True).collect()
     assert set(frame["maneuver"].unique()) == {"split_s", "chandelle"}
@@ -89,6 +95,7 @@ def test_lake_schema_units_partitions_and_no_nan(lake: Path) -> None:
         assert first["vt_fps"] == pytest.approx(vt) and first["h_ft"] == pytest.approx(h, abs=1.0)
 
 
+@pytest.mark.integration
 def test_recording_has_every_rollout_with_its_samples(lake: Path) -> None:
     rows = read_entity_rows(lake / "sweep.rrd")
     frame = pl.scan_parquet(str(lake / "lake" / "**" / "*.parquet"), hive_partitioning=True).collect()
@@ -100,6 +107,7 @@ def test_recording_has_every_rollout_with_its_samples(lake: Path) -> None:
     assert len({k.split("/")[2] for k in rows if k.startswith("/rollouts/")}) == 4
 
 
+@pytest.mark.integration
 def test_dask_run_gives_the_same_lake_as_threads(prefect_harness: None, repo_root: Path, references: Path,
                                                  tmp_path: Path, lake: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PILOTCORE_DASK_ADDRESS", "local")
@@ -112,6 +120,7 @@ def test_dask_run_gives_the_same_lake_as_threads(prefect_harness: None, repo_roo
     assert os.environ["PILOTCORE_DASK_ADDRESS"] == "local"
 
 
+@pytest.mark.integration
 def test_eval_ndi_json(repo_root: Path, references: Path, tmp_path: Path) -> None:
     result = runner.invoke(app, ["eval", "--policy", "ndi", "--aircraft", "source", "--maneuver", "chandelle",
                                  "--vt-fps", "750", "--h-ft", "15000", "--references", str(references),
@@ -121,12 +130,14 @@ def test_eval_ndi_json(repo_root: Path, references: Path, tmp_path: Path) -> Non
     keys = {"maneuver", "aircraft", "policy", "vt_fps", "h_ft", "p_mse", "q_mse", "r_mse", "pqr_mse", "completed",
             "terminated_reason", "duration_s", "recording"}
     assert keys <= out.keys()
-    assert out["completed"] and out["pqr_mse"] < 1e-3
+    assert out["completed"] and out["pqr_mse"] < 1e-3  # the goal
+    assert out["pqr_mse"] < 1.2e-4  # measured 6.94e-5; regression check (~1.7x headroom, closed loop)
     assert out["pqr_mse"] == pytest.approx(np.mean([out["p_mse"], out["q_mse"], out["r_mse"]]))
     assert Path(out["recording"]).exists() and "/rollouts/chandelle-vt750-h15000/pqr/q" in read_entity_rows(
         Path(out["recording"]))
 
 
+@pytest.mark.unit
 def test_eval_refuses_the_expert_on_a_black_box(repo_root: Path) -> None:
     result = runner.invoke(app, ["eval", "--policy", "ndi", "--aircraft", "target", "--maneuver", "split_s",
                                  "--vt-fps", "750", "--h-ft", "15000"])
@@ -134,14 +145,13 @@ def test_eval_refuses_the_expert_on_a_black_box(repo_root: Path) -> None:
     assert "is a black box" in result.stderr
 
 
+@pytest.mark.system
 def test_kill_minus_nine_mid_sweep_then_resume_matches_uninterrupted(prefect_harness: None, repo_root: Path,
                                                                      references: Path, lake: Path,
                                                                      tmp_path: Path) -> None:
     """``pilot sweep`` killed with SIGKILL after its first chunk, run again: resumes, and the same lake."""
-    import signal
     import subprocess
     import sys
-    import time
 
     import yaml
     from prefect.settings import PREFECT_API_URL
@@ -154,19 +164,11 @@ def test_kill_minus_nine_mid_sweep_then_resume_matches_uninterrupted(prefect_har
                "--references", str(references), "--out", str(out / "lake"), "--metrics", str(out / "sweep.json"),
                "--report", str(out / "sweep.md"), "--recording", str(out / "sweep.rrd")]
     env = {**os.environ, "PREFECT_API_URL": str(PREFECT_API_URL.value())}
-    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                               start_new_session=True)
-    deadline = time.monotonic() + 180
-    while not (checkpoints.exists() and any(checkpoints.glob("*.npz"))):
-        assert process.poll() is None, "the sweep ended before a chunk was seen"
-        assert time.monotonic() < deadline, "no chunk finished in 180 s"
-        time.sleep(0.01)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    assert process.returncode == -signal.SIGKILL
+    held = kill_at_hold(command, "sweep-chunk", 1, tmp_path / "held.json", 180, cwd=tmp_path, env=env)
+    assert held["n"] == 1
     assert not (out / "lake").exists(), "a lake was visible before the sweep finished"
     kept = sorted(checkpoints.glob("*.npz"))
-    assert 1 <= len(kept) < 4
+    assert len(kept) == 1  # held right after the first chunk was saved: exactly one to resume from
     finished = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
     assert f"resuming, {len(kept)} of 4 chunks already flown" in finished.stdout + finished.stderr

@@ -12,14 +12,15 @@ import pytest
 import torch
 import yaml
 
-from pilotcore.aircraft.jsbsim_backend import TargetParams, model_mass_balance
-from pilotcore.config import load_params, target_params
+from pilotcore.aircraft.jsbsim_backend import TargetParams, heavier, model_mass_balance
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.errors import ConfigError
 from pilotcore.learn import transfer
 from pilotcore.learn.bc import normaliser
 from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, load_model, save_model
 from pilotcore.record import read_entity_rows
+from pilotcore.stages import tl as tl_stage
+from pilotcore.stages.project import load_params, target_params
 
 TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
 
@@ -37,6 +38,7 @@ def _model(train: transfer.Windows, seed: int = 0) -> CompositeLSTMPolicy:
     return CompositeLSTMPolicy(TINY, lo, span)
 
 
+@pytest.mark.unit
 def test_held_out_tail_is_disjoint_from_training(demo: np.ndarray) -> None:
     train, validation = transfer.demo_windows(demo, TINY.window, 0.15)
     split = round(len(demo) * 0.85)
@@ -47,6 +49,7 @@ def test_held_out_tail_is_disjoint_from_training(demo: np.ndarray) -> None:
     assert np.allclose(train.inputs[-1, -1, :13], demo[split - 1, 1:14])
 
 
+@pytest.mark.integration
 def test_fine_tuning_changes_exactly_the_unfrozen_layers(demo: np.ndarray) -> None:
     train, validation = transfer.demo_windows(demo, TINY.window, 0.15)
     model = _model(train)
@@ -62,6 +65,7 @@ def test_fine_tuning_changes_exactly_the_unfrozen_layers(demo: np.ndarray) -> No
     assert sorted({n.split(".")[0] for n in transfer.trainable_names(model)}) == ["head", "reconstruct"]
 
 
+@pytest.mark.integration
 def test_cached_fast_path_equals_the_plain_forward_pass(demo: np.ndarray) -> None:
     train, validation = transfer.demo_windows(demo, TINY.window, 0.15)
     fast, plain = _model(train), _model(train)
@@ -74,15 +78,17 @@ def test_cached_fast_path_equals_the_plain_forward_pass(demo: np.ndarray) -> Non
         [h["validation_loss"] for h in b["history"]], rel=1e-4)
 
 
+@pytest.mark.unit
 def test_heavier_target_at_twenty_percent_is_params_yaml_updated_target(repo_root: Path) -> None:
     project = load_params(repo_root / "params.yaml")
-    heavy = transfer.heavier(TargetParams(), 0.2, 20630.0, model_mass_balance("f16"))
+    heavy = heavier(TargetParams(), 0.2, 20630.0, model_mass_balance("f16"))
     updated = target_params(project.aircraft, "updated_target")
     for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2", "ixz_slugft2"):
         assert getattr(heavy, name) == pytest.approx(getattr(updated, name)), name
-    assert transfer.heavier(TargetParams(), 0.0, 20630.0, model_mass_balance("f16")) == TargetParams()
+    assert heavier(TargetParams(), 0.0, 20630.0, model_mass_balance("f16")) == TargetParams()
 
 
+@pytest.mark.unit
 def test_tl_params_are_checked(tmp_path: Path, repo_root: Path) -> None:
     raw = yaml.safe_load((repo_root / "params.yaml").read_text())
     raw["tl"]["source_stage"] = "dagger"
@@ -95,6 +101,7 @@ def test_tl_params_are_checked(tmp_path: Path, repo_root: Path) -> None:
         load_params(tmp_path / "params.yaml")
 
 
+@pytest.mark.integration
 def test_stage_end_to_end_on_jsbsim(repo_root: Path, demo: np.ndarray, tmp_path: Path) -> None:
     from pilotcore.maneuvers.reference import write_references
 
@@ -108,7 +115,7 @@ def test_stage_end_to_end_on_jsbsim(repo_root: Path, demo: np.ndarray, tmp_path:
                      Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples))
     train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
     save_model(_model(train, seed=1), tmp_path / "source" / "split_s", {"stage": "cdagger", "maneuver": "split_s"})
-    metrics = transfer.run_stage(project, tmp_path / "source", repo_root / "datasets" / "demos", refs,
+    metrics = tl_stage.run_stage(project, tmp_path / "source", repo_root / "datasets" / "demos", refs,
                                  tmp_path / "models", tmp_path / "tl.json", tmp_path / "tl.rrd", tmp_path / "reports")
     rows = metrics["split_s"]
     for name in ("zero_shot", "scratch", "tl"):

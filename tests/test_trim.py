@@ -11,6 +11,8 @@ from pilotcore.aircraft.state import StateIndex
 from pilotcore.aircraft.trim import TRIM_TOLERANCE, trim
 from pilotcore.errors import TrimError
 
+pytestmark = pytest.mark.physics
+
 
 def test_untrimmable_points_are_reported_with_their_reason() -> None:
     vt = [100.0, 400.0, 600.0, 1200.0, 750.0]
@@ -37,7 +39,7 @@ def test_batched_trim_is_an_equilibrium_of_the_model() -> None:
                    StateIndex.P_RPS, StateIndex.Q_RPS, StateIndex.R_RPS]]
     assert np.max(np.abs(rates)) < TRIM_TOLERANCE
     np.testing.assert_allclose(xd[:, StateIndex.H_FT], 0.0, atol=1e-9)  # level
-    np.testing.assert_allclose(nz, 1.0, atol=0.05)
+    np.testing.assert_allclose(nz, 1.0, atol=2e-3)  # measured max |nz - 1| = 1.58e-3; regression check
 
 
 def test_pull_up_and_turn_trims() -> None:

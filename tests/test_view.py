@@ -7,12 +7,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from flows import view
 from flows.cli import app
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS
 from pilotcore.record import write_recording
+
+pytestmark = pytest.mark.unit
 
 
 def _recording(tmp_path: Path) -> Path:

@@ -38,6 +38,7 @@ def _fan_out(job, maneuvers: tuple[str, ...]):  # type: ignore[no-untyped-def]
     return fan_out()
 
 
+@pytest.mark.integration
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: the tasks run in the flow's process")
 def test_maneuvers_run_in_two_processes_that_share_the_cores(prefect_harness, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.delenv("PILOT_WORKERS", raising=False)
@@ -49,24 +50,28 @@ def test_maneuvers_run_in_two_processes_that_share_the_cores(prefect_harness, mo
     assert all(r[2] == share and r[3] == str(share) for r in rows), rows
 
 
+@pytest.mark.integration
 def test_one_worker_runs_the_tasks_in_the_flows_process(prefect_harness, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setenv("PILOT_WORKERS", "1")
     rows = _fan_out(where, ("split_s", "chandelle"))
     assert {r[1] for r in rows} == {os.getpid()}
 
 
+@pytest.mark.integration
 def test_an_input_error_in_a_worker_reaches_the_flow_as_itself(prefect_harness, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.delenv("PILOT_WORKERS", raising=False)
     with pytest.raises(ConfigError, match=r"adapt\.split_s: a bad value"):
         _fan_out(refuse, ("split_s", "chandelle"))
 
 
+@pytest.mark.unit
 def test_a_bad_worker_count_is_one_clear_error(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setenv("PILOT_WORKERS", "two")
     with pytest.raises(ConfigError, match="PILOT_WORKERS: expected a whole number of processes, got 'two'"):
         maneuver_task_runner(2)
 
 
+@pytest.mark.system
 def test_a_bad_worker_count_stops_a_stage_command_in_one_line(repo_root: Path, tmp_path: Path) -> None:
     for maneuver in ("split_s", "chandelle"):  # past the command's input check; nothing here could be flown
         (tmp_path / "tl" / maneuver).mkdir(parents=True)

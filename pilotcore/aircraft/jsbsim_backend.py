@@ -2,7 +2,7 @@
 
 A batch of N independent ``FGFDMExec`` instances behind the same interface as the source: reset to trims,
 step normalised commands, observe the 18-column table. Default model ``f16`` with ``fcs/fbw-override=1``, so
-the inputs are surface commands like the source's. Facts and pitfalls: ``../shared/reference/jsbsim.md``.
+the inputs are surface commands like the source's. JSBSim's own documentation lists the properties used.
 
 Design parameters (empty weight, inertia, CG) are changed the way a designer would: the model's XML is copied
 into a cache folder with its ``mass_balance`` edited, and JSBSim loads that copy.
@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pilotcore.config import from_mapping
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import ConfigError, TrimError
+from pilotcore.settings import from_mapping
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -252,3 +252,16 @@ class JSBSimAircraft:
         obs[:, ObsIndex.THROTTLE] = clipped[:, 0]
         obs[:, ObsIndex.ELEVATOR_DEG :] = clipped[:, 1:] * SURFACE_LIMITS_DEG
         return obs
+
+
+def heavier(params: Any, fraction: float, gross_weight_lbf: float, base: dict[str, float]) -> Any:
+    """``params`` (a TargetParams) made heavier by ``fraction`` of ``gross_weight_lbf``, on the empty weight,
+    with the empty-aircraft inertias (``base``: the model's own) scaled by ``1 + fraction``."""
+    import dataclasses
+
+    if fraction == 0.0:
+        return params
+    scale = 1.0 + fraction
+    return dataclasses.replace(params, empty_weight_lbf=base["emptywt"] + fraction * gross_weight_lbf,
+                               ixx_slugft2=base["ixx"] * scale, iyy_slugft2=base["iyy"] * scale,
+                               izz_slugft2=base["izz"] * scale, ixz_slugft2=base["ixz"] * scale)

@@ -1,6 +1,6 @@
 """Design parameters of an aircraft as one frozen, typed, hashable record.
 
-Defaults are the Stevens & Lewis F-16 (Appendix A; ``../shared/reference/stevens-lewis-f16.md``). Surface
+Defaults are the Stevens & Lewis F-16 (Stevens & Lewis, Appendix A; NASA TP-1538). Surface
 rate limits are the F-16 values of Stevens & Lewis section 4.x (60, 80 and 120 deg/s) since the book's
 Appendix A model itself has no actuators.
 """
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pilotcore.config import unknown_key_error
 from pilotcore.errors import ConfigError
+from pilotcore.settings import unknown_key_error
 from pilotcore.units import G0_FPS2
 
 

@@ -7,6 +7,8 @@ rudder in [-1, 1], mapped to each aircraft's own surface limits.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 
@@ -16,7 +18,7 @@ from pilotcore.aircraft.params import N_PARAMS, AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
 from pilotcore.aircraft.trim import TrimResult, trim
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
-from pilotcore.errors import DepartureError
+from pilotcore.errors import ConfigError, DepartureError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -165,3 +167,15 @@ def replay(
         if reason:
             raise DepartureError(f"aircraft {reason} between t={t_s[k]:g} s and t={t_s[k + 1]:g} s")
     return out
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration settings of the source simulator."""
+
+    dt_s: float = 0.01
+    """Fixed RK4 step, seconds."""
+
+    def validate(self, where: str) -> None:
+        if not 0.0 < self.dt_s <= 0.05:
+            raise ConfigError(f"{where}.dt_s: must be in (0, 0.05] s, got {self.dt_s!r}")

@@ -20,7 +20,7 @@ import numpy.typing as npt
 from pilotcore.aircraft import f16, tables
 from pilotcore.aircraft.params import AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
-from pilotcore.errors import ConfigError
+from pilotcore.errors import ConfigError, TrimError
 from pilotcore.units import DEG_PER_RAD, RAD_PER_DEG
 
 FloatArray = npt.NDArray[np.float64]
@@ -61,7 +61,6 @@ class TrimResult:
 
     def require_all(self) -> None:
         """Raise :class:`TrimError` naming every point that did not trim."""
-        from pilotcore.errors import TrimError
 
         bad = [
             f"vt={self.states[i, StateIndex.VT_FPS]:g} ft/s h={self.states[i, StateIndex.H_FT]:g} ft: "
@@ -72,7 +71,7 @@ class TrimResult:
             raise TrimError("cannot trim " + "; ".join(bad))
 
     def as_dict(self, i: int) -> dict[str, float | bool | str]:
-        """One trim in the JSON shape of ``pilot trim --json`` (DESIGN.md)."""
+        """One trim in the JSON shape of ``pilot trim --json``."""
         x, u = self.states[i], self.controls[i]
         out: dict[str, float | bool | str] = {
             "converged": bool(self.converged[i]),

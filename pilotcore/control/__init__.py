@@ -1,0 +1,1 @@
+"""The experts that fly the aircraft: the NDI body-rate controller and the synthetic pilot."""

@@ -20,6 +20,7 @@ Throttle follows the reference throttle profile of the demonstration.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +28,7 @@ import numpy.typing as npt
 from pilotcore.aircraft import f16
 from pilotcore.aircraft.params import ParamIndex
 from pilotcore.aircraft.state import N_STATES, ControlIndex, StateIndex
+from pilotcore.data.schema import ObsIndex
 
 FloatArray = npt.NDArray[np.float64]
 _SURFACES = (StateIndex.ELEVATOR_DEG, StateIndex.AILERON_DEG, StateIndex.RUDDER_DEG)
@@ -92,3 +94,29 @@ class NDIController:
         out[:, 0] = np.clip(throttle_ref, 0.0, 1.0)
         out[:, 1:] = surfaces / p[:, list(_LIMITS)]
         return out
+
+
+class SourceModelNDI:
+    """The NDI expert built on the *source* model, flown on any aircraft from its observations alone (the
+    baseline a user would try instead of learning): the source state is filled from the 18 observed columns,
+    power from the throttle's gear, actuator positions from the surface columns."""
+
+    def __init__(self, ndi_config: Any, source_params: Any) -> None:
+        self.config, self.source_params = ndi_config, source_params
+        self.controller: Any = None
+        self.p = np.zeros((0, 0))
+
+    def reset(self, aircraft: Any) -> None:
+        self.controller = NDIController(self.config, aircraft.n)
+        self.p = f16.params_matrix(self.source_params.as_vector(), aircraft.n)
+
+    def __call__(self, aircraft: Any, omega_ref: FloatArray, omega_dot_ref: FloatArray, throttle_ref: FloatArray,
+                 dt_s: float) -> tuple[FloatArray, FloatArray]:
+
+        obs = aircraft.observation()
+        x = np.zeros((len(obs), N_STATES))
+        x[:, StateIndex.VT_FPS : StateIndex.H_FT + 1] = obs[:, ObsIndex.VT_FPS : ObsIndex.H_FT + 1]
+        throttle = obs[:, ObsIndex.THROTTLE]
+        x[:, StateIndex.POW_PCT] = np.where(throttle <= 0.77, 64.94 * throttle, 217.38 * throttle - 117.38)
+        x[:, StateIndex.ELEVATOR_DEG :] = obs[:, ObsIndex.ELEVATOR_DEG :]
+        return self.controller.commands(x, self.p, omega_ref, omega_dot_ref, throttle_ref, dt_s), np.zeros(len(obs))

@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pilotcore import __version__, maneuvers
 from pilotcore.control.pilot import Flight, PilotConfig, fly
 from pilotcore.data.demos import Limits, validate, write_demo
-from pilotcore.errors import DataError
-
-
-def demo_name(maneuver_id: str, vt_fps: float, h_ft: float) -> str:
-    return f"{maneuver_id}_vt{vt_fps:g}_h{h_ft:g}"
+from pilotcore.errors import ConfigError, DataError
+from pilotcore.settings import unknown_key_error
 
 
 def record(aircraft: Any, maneuver_id: str, vt_fps: float, h_ft: float, pilot: PilotConfig, seed: int,
@@ -51,3 +49,35 @@ def write_recorded(flight: Flight, metadata: dict[str, Any], out: Path, limits: 
         out.unlink()
         raise DataError("; ".join(problems))
     return out
+
+
+@dataclass(frozen=True)
+class DemosConfig:
+    """The demonstration set flown by the synthetic pilot on the target (``datasets/demos``)."""
+
+    aircraft: str = "target"
+    maneuvers: tuple[str, ...] = ("split_s", "chandelle")
+    vt_fps: tuple[float, ...] = (750.0, 650.0, 700.0)
+    """Trim airspeeds of the demos, paired one to one with ``h_ft``; the first pair is the transfer demo."""
+    h_ft: tuple[float, ...] = (15000.0, 14000.0, 16000.0)
+    seed: int = 2026
+    sample_dt_s: float = 0.05
+    """Sample (and pilot control) period of a demonstration."""
+    min_samples: int = 100
+    pilot: PilotConfig = field(default_factory=PilotConfig)
+    """The synthetic pilot (``demos.pilot``)."""
+
+    def validate(self, where: str) -> None:
+        if len(self.vt_fps) != len(self.h_ft):
+            raise ConfigError(f"{where}.h_ft: {len(self.h_ft)} altitudes for {len(self.vt_fps)} airspeeds; "
+                              "demo trims are (vt_fps[i], h_ft[i]) pairs")
+        for i, m in enumerate(self.maneuvers):
+            if m not in maneuvers.MANEUVERS:
+                raise unknown_key_error(f"{where}.maneuvers[{i}]", m, list(maneuvers.MANEUVERS))
+        if not 0.005 <= self.sample_dt_s <= 0.2:
+            raise ConfigError(f"{where}.sample_dt_s: must be in [0.005, 0.2] s, got {self.sample_dt_s!r}")
+        if self.min_samples < 2:
+            raise ConfigError(f"{where}.min_samples: must be >= 2, got {self.min_samples}")
+
+    def trims(self) -> tuple[tuple[float, float], ...]:
+        return tuple(zip(self.vt_fps, self.h_ft, strict=True))

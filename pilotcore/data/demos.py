@@ -7,6 +7,7 @@ as one line naming the file, the column and the row, and a file with any problem
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,8 @@ FloatArray = npt.NDArray[np.float64]
 DEMO_COLUMNS: tuple[str, ...] = (*OBSERVATION_COLUMNS, "rollout_id")
 ANGLE_LIMITS_RAD = {"alpha_rad": np.pi / 2, "beta_rad": np.pi / 2, "theta_rad": np.pi / 2 + 1e-6}
 """|alpha|, |beta| <= 90 deg; |theta| <= 90 deg by the Euler convention. Larger values mean degrees."""
+_PANDAS_UNNAMED = re.compile(r"Unnamed: \d+(_level_\d+)?")
+"""The name pandas gives a blank header cell (a saved index, a trailing comma) when it reads a CSV."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,53 @@ def write_demo(observations: FloatArray, path: Path, rollout_id: str, metadata: 
     return write_parquet(demo_table(observations, rollout_id), path, {**metadata, "units": UNITS})
 
 
+def _positions(where: list[int]) -> str:
+    return f"{', '.join(map(str, where[:-1]))} and {where[-1]}"
+
+
+def _header_problems(path: Path, names: list[str]) -> list[str]:
+    """Blank, unnamed (pandas' ``Unnamed: 3``) and repeated column names; positions are 1-based."""
+    found: list[tuple[int, str]] = []
+    positions: dict[str, list[int]] = {}
+    for i, name in enumerate(names, start=1):
+        if not name.strip():
+            found.append((i, f"{path}: column at position {i}: blank name"))
+        elif _PANDAS_UNNAMED.fullmatch(name):
+            found.append((i, f"{path}: column '{name}' at position {i}: unnamed column "
+                             "(pandas' name for a blank header cell - a saved index?)"))
+        else:
+            positions.setdefault(name, []).append(i)
+    found += [(where[0], f"{path}: column {name}: name repeated at positions {_positions(where)}")
+              for name, where in positions.items() if len(where) > 1]
+    return [line for _, line in sorted(found)]
+
+
+def _csv_shape_problem(path: Path) -> str | None:
+    """The line for a CSV whose header names fewer or more columns than every row has; None for anything else."""
+    counts: set[int] = set()
+
+    def skip(row: pacsv.InvalidRow) -> str:
+        counts.add(row.actual_columns)
+        return "skip"
+
+    try:
+        header = pacsv.read_csv(path, parse_options=pacsv.ParseOptions(invalid_row_handler=skip))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, OSError):
+        return None
+    if header.num_rows or len(counts) != 1:
+        return None  # some rows fit the header: ragged or truncated rows, not a wrong header
+    names, values = header.column_names, counts.pop()
+    sizes = f"the header names {len(names)} columns, every row has {values} values"
+    if values > len(names):
+        where = (f"column at position {values}" if values == len(names) + 1
+                 else f"columns at positions {len(names) + 1} to {values}")
+        return f"{path}: {where}: no name in the header ({sizes})"
+    extra = names[values:]
+    where = (f"column {extra[0]} at position {values + 1}" if len(extra) == 1
+             else f"columns {', '.join(extra)} at positions {values + 1} to {len(names)}")
+    return f"{path}: {where}: no values in any row ({sizes})"
+
+
 def _read(path: Path) -> tuple[pa.Table | None, list[str]]:
     if not path.exists():
         return None, [f"{path}: no such file"]
@@ -62,10 +112,18 @@ def _read(path: Path) -> tuple[pa.Table | None, list[str]]:
     suffix = path.suffix.lower()
     try:
         if suffix == ".parquet":
-            return pq.read_table(path), []
+            try:
+                return pq.read_table(path), []
+            except pa.ArrowInvalid as exc:
+                if not str(exc).startswith("Multiple matches for FieldRef"):
+                    raise
+                return pq.ParquetFile(path).read(), []  # repeated column names: _header_problems names them
         if suffix == ".csv":
             return pacsv.read_csv(path), []
     except (pa.ArrowInvalid, pa.ArrowTypeError, OSError) as exc:
+        shape = _csv_shape_problem(path) if suffix == ".csv" and isinstance(exc, pa.ArrowInvalid) else None
+        if shape:
+            return None, [shape]
         reason = str(exc).splitlines()[0]
         return None, [f"{path}: corrupt or truncated {suffix[1:]} file ({reason})"]
     return None, [f"{path}: unsupported file type '{suffix}' (expected .parquet or .csv)"]
@@ -73,13 +131,16 @@ def _read(path: Path) -> tuple[pa.Table | None, list[str]]:
 
 def _column_problems(path: Path, table: pa.Table) -> tuple[dict[str, FloatArray], list[str]]:
     problems: list[str] = []
-    missing = [c for c in DEMO_COLUMNS if c not in table.column_names and c != "rollout_id"]
-    extra = [c for c in table.column_names if c not in DEMO_COLUMNS]
+    names = table.column_names
+    repeated = {c for c in names if names.count(c) > 1}  # named by _header_problems; which one is meant is unknown
+    missing = [c for c in DEMO_COLUMNS if c not in names and c != "rollout_id"]
+    extra = [c for c in dict.fromkeys(names)  # blank and unnamed columns have their own line
+             if c not in DEMO_COLUMNS and c.strip() and not _PANDAS_UNNAMED.fullmatch(c)]
     problems += [f"{path}: column {c}: missing" for c in missing]
     problems += [f"{path}: column {c}: unexpected column (not in the demonstration schema)" for c in extra]
     values: dict[str, FloatArray] = {}
     for name in OBSERVATION_COLUMNS:
-        if name not in table.column_names:
+        if name not in names or name in repeated:
             continue
         column = table.column(name)
         if not (pa.types.is_floating(column.type) or pa.types.is_integer(column.type)):
@@ -96,7 +157,7 @@ def _column_problems(path: Path, table: pa.Table) -> tuple[dict[str, FloatArray]
                             + (f" ({bad.size} rows)" if bad.size > 1 else ""))
             continue
         values[name] = array
-    if "rollout_id" in table.column_names:
+    if "rollout_id" in names and "rollout_id" not in repeated:
         ids = set(table.column("rollout_id").to_pylist())
         if len(ids) > 1:
             problems.append(f"{path}: column rollout_id: {len(ids)} different ids, one demonstration per file")
@@ -161,10 +222,11 @@ def validate(path: Path, limits: Limits) -> list[str]:
     table, problems = _read(path)
     if table is None:
         return problems
+    header = _header_problems(path, table.column_names)
     if table.num_rows == 0:
-        return [f"{path}: no rows"]
+        return [*header, f"{path}: no rows"]
     values, problems = _column_problems(path, table)
-    return problems + _time_problems(path, values, limits) + _range_problems(path, values, limits)
+    return header + problems + _time_problems(path, values, limits) + _range_problems(path, values, limits)
 
 
 def read_demo(path: Path, limits: Limits) -> tuple[FloatArray, dict[str, Any]]:

@@ -78,3 +78,7 @@ def write_json(payload: Mapping[str, Any], path: Path) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
     return path
+
+
+def rollout_id(maneuver: str, vt_fps: float, h_ft: float) -> str:
+    return f"{maneuver}-vt{vt_fps:g}-h{h_ft:g}"

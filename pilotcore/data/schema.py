@@ -1,4 +1,4 @@
-"""The demonstration / rollout table of DESIGN.md (contract): the paper's 18 columns, float64.
+"""The demonstration / rollout table (a contract of the product): the paper's 18 columns, float64.
 
 One row per sample: time, the 12 flight states, the normal load factor and the four controls. Rollouts
 add ``rollout_id`` and, where they apply, the reference rates and the switching parameter lambda.

@@ -38,6 +38,10 @@ def numeric_columns(table: pa.Table, columns: tuple[str, ...], path: Path) -> di
         raise DataError(f"{path}: missing column(s) {', '.join(missing)} (have {', '.join(table.column_names)})")
     out: dict[str, FloatArray] = {}
     for name in columns:
+        positions = [i + 1 for i, c in enumerate(table.column_names) if c == name]
+        if len(positions) > 1:
+            raise DataError(f"{path}: column {name}: name repeated at positions "
+                            f"{', '.join(map(str, positions[:-1]))} and {positions[-1]}")
         column = table.column(name)
         if not (pa.types.is_floating(column.type) or pa.types.is_integer(column.type)):
             raise DataError(f"{path}: column {name} must be numeric, got {column.type}")

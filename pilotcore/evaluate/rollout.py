@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from pilotcore.aircraft.envelope import departed, departure_reason
 from pilotcore.aircraft.interface import Aircraft
+from pilotcore.control.ndi import NDIController
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Maneuver, assess
 
@@ -130,8 +131,6 @@ class NDIPolicy:
     """The NDI expert as a :class:`Controller` (source aircraft only: it reads the model's full state)."""
 
     def __init__(self, config: Any) -> None:
-        from pilotcore.control.ndi import NDIController
-
         self.config = config
         self._factory = NDIController
         self.controller: Any = None
@@ -207,7 +206,7 @@ def fly_point(aircraft: Aircraft, controller: Controller, reference: FloatArray,
     return evaluate_points(aircraft, controller, reference, maneuver, config, [point])[0]
 
 def envelope_summary(rollouts: list[Rollout]) -> dict[str, float]:
-    """Completion rate and the PQR-MSE median and max over a grid of rollouts (the DESIGN.md summary)."""
+    """Completion rate and the PQR-MSE median and max over a grid of rollouts (every stage's envelope summary)."""
     pqr = np.array([r.metrics["pqr_mse"] for r in rollouts if len(r.table)])
     return {"completion_rate": float(np.mean([r.completed for r in rollouts])) if rollouts else 0.0,
             "pqr_mse_median": float(np.median(pqr)) if pqr.size else float("nan"),
@@ -215,7 +214,7 @@ def envelope_summary(rollouts: list[Rollout]) -> dict[str, float]:
 
 
 def eval_record(rollout: Rollout, maneuver: str, aircraft: str, policy: str, recording: str) -> dict[str, Any]:
-    """The ``pilot eval --json`` object of DESIGN.md for one rollout."""
+    """The ``pilot eval --json`` object for one rollout."""
     return {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": rollout.vt_fps,
             "h_ft": rollout.h_ft, **rollout.metrics, "completed": rollout.completed,
             "terminated_reason": rollout.terminated_reason or None,

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ import numpy.typing as npt
 import polars as pl
 import torch
 
+from pilotcore import hold
 from pilotcore.errors import ConfigError
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn import cores
@@ -207,6 +207,7 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
                 "torch_rng": torch.get_rng_state(), "best": best, "best_state": best_state, "stale": stale,
                 "history": history, "seconds": seconds_before + time.perf_counter() - start,
                 "finished": finished})
+            hold.point("bc-epoch", len(history))
         if finished:
             break
     if best_state is not None:
@@ -261,93 +262,3 @@ class TorchPolicy:
         return np.asarray(commands.numpy(), dtype=np.float64)
 
 
-def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_path: Path,
-              recording: Path, reports: Path = Path("reports/bc"),
-              checkpoints: Path = checkpoint_store.CHECKPOINT_ROOT / "bc") -> dict[str, Any]:
-    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid.
-
-    Training checkpoints every epoch under ``checkpoints`` (removed once every output is written), so a
-    killed stage resumes its training where it stopped.
-    """
-    from pilotcore import maneuvers
-    from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.data.io import write_json
-    from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
-    from pilotcore.evaluate.rollout import (
-        NDIPolicy,
-        WindowPolicyController,
-        envelope_summary,
-        eval_record,
-        evaluate_points,
-    )
-    from pilotcore.learn.policy import save_model
-    from pilotcore.learn.sweep import load_reference, reference_path
-    from pilotcore.record import write_recording
-
-    metrics: dict[str, Any] = {}
-    recorded = []
-    for maneuver_id in project.sweep.maneuvers:
-        model, card = train_policy(lake, maneuver_id, project.bc, checkpoints / f"{maneuver_id}.pt")
-        maneuver = maneuvers.get(maneuver_id)
-        reference = load_reference(reference_path(references, project, maneuver_id))
-        grid = list(project.sweep.grid.points())
-        points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
-        bc_runs = evaluate_points(make_aircraft("source", project), WindowPolicyController(
-            TorchPolicy(model), project.evaluate.sample_dt_s), reference, maneuver, project.evaluate, points)
-        ndi_runs = evaluate_points(make_aircraft("source", project), NDIPolicy(project.ndi), reference, maneuver,
-                                   project.evaluate, points[:1])
-        metrics[maneuver_id] = {
-            "bc": {**eval_record(bc_runs[0], maneuver_id, "source", "bc", str(recording)),
-                   **envelope_summary(bc_runs)},
-            "ndi": eval_record(ndi_runs[0], maneuver_id, "source", "ndi", str(recording)),
-        }
-        plot_trajectories({"BC": bc_runs[0].table, "NDI expert (reference replicated)": ndi_runs[0].table},
-                          f"{maneuver_id}, source, 750 ft/s 15,000 ft", reports / f"{maneuver_id}_trajectory.png")
-        plot_envelope(points, [r.metrics["pqr_mse"] for r in bc_runs], [r.completed for r in bc_runs],
-                      f"BC {maneuver_id} over the grid", reports / f"{maneuver_id}_envelope.png")
-        card["metrics"] = metrics[maneuver_id]
-        save_model(model, models / maneuver_id, card)
-        recorded += [(f"bc-{r.rollout_id}", r.table, f"bc policy, {r.terminated_reason or 'flown to the end'}")
-                     for r in bc_runs]
-        recorded.append((f"ndi-{ndi_runs[0].rollout_id}", ndi_runs[0].table, "ndi expert"))
-    write_json(metrics, metrics_path)
-    write_recording(recording, "bc", recorded)
-    shutil.rmtree(checkpoints, ignore_errors=True)
-    return metrics
-
-
-def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2) -> dict[str, Any]:
-    """Training windows/s in float32 and bfloat16 autocast, epoch time for the paper's 39,480 windows, and
-    policy inference for a batch of 56 aircraft; all in this process, on random windows of the right shape."""
-    import resource
-
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    model = CompositeLSTMPolicy(architecture, np.zeros(N_FEATURES), np.ones(N_FEATURES))
-    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
-    x = torch.rand(64, architecture.window, N_FEATURES)
-    y = torch.rand(64, 4)
-    rows: dict[str, Any] = {"parameters": parameter_counts(model)}
-    for name, use_bf16 in (("float32", False), ("bfloat16_autocast", True)):
-        done, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds or done == 0:
-            loss = _loss(model, x, y, 1.0, use_bf16)
-            optimiser.zero_grad()
-            loss.backward()  # type: ignore[no-untyped-call]
-            optimiser.step()
-            done += len(x)
-        rate = done / (time.perf_counter() - start)
-        rows[name] = {"train_windows_per_s": rate, "paper_epoch_s": 39_480 / rate}
-    model.eval()
-    batch = torch.rand(56, architecture.window, N_FEATURES)
-    calls, start = 0, time.perf_counter()
-    with torch.no_grad():
-        while time.perf_counter() - start < seconds or calls == 0:
-            model(batch)
-            calls += 1
-    rows["inference_56_aircraft"] = {"policy_calls_per_s": calls / (time.perf_counter() - start),
-                                     "aircraft_decisions_per_s": 56 * calls / (time.perf_counter() - start)}
-    rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    rows["speedup_bf16_vs_float32"] = (rows["bfloat16_autocast"]["train_windows_per_s"]
-                                       / rows["float32"]["train_windows_per_s"])
-    return rows

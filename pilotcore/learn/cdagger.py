@@ -25,12 +25,22 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pyarrow as pa
-import pyarrow.parquet as pq
 
+from pilotcore.aircraft.factory import Fleet, make_aircraft
 from pilotcore.aircraft.interface import Aircraft
+from pilotcore.control.ndi import NDIConfig
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
-from pilotcore.evaluate.rollout import NDIPolicy, WindowPolicyController
+from pilotcore.errors import ConfigError
+from pilotcore.evaluate.rollout import (
+    NDIPolicy,
+    RolloutConfig,
+    WindowPolicyController,
+    envelope_summary,
+    eval_record,
+    evaluate_points,
+    fly_reference,
+)
+from pilotcore.learn.bc import BCConfig, TorchPolicy, fit, make_windows, split_rollouts
 from pilotcore.units import DEG_PER_RAD
 
 FloatArray = npt.NDArray[np.float64]
@@ -82,8 +92,6 @@ class CDaggerConfig:
     """Seeds DAgger's expert/learner draws."""
 
     def validate(self, where: str) -> None:
-        from pilotcore.errors import ConfigError
-
         for i, point in enumerate(self.held_out):
             if len(point) != 2:
                 raise ConfigError(f"{where}.held_out[{i}]: expected [vt_fps, h_ft], got {list(point)}")
@@ -92,6 +100,19 @@ class CDaggerConfig:
 
 
 METHODS = ("cdagger", "dagger")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What the iterations read of the project: the configs they use and the aircraft they fly."""
+
+    cdagger: CDaggerConfig
+    bc: BCConfig
+    """The retraining's settings (epochs and learning rate replaced by ``cdagger``'s)."""
+    ndi: NDIConfig
+    evaluate: RolloutConfig
+    fleet: Fleet
+    """The source aircraft flies every iteration."""
 
 
 def switching(omega: FloatArray, omega_ref: FloatArray, gain: FloatArray, floor: float) -> FloatArray:
@@ -171,24 +192,22 @@ def choose_gain(candidates: tuple[float, ...], lam_sums: FloatArray, feasible: n
     return int(np.argmax(np.where(feasible, lam_sums, -np.inf)))
 
 
-def fly_candidates(project: Any, learner: Any, reference: FloatArray, maneuver: Any,
+def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]], gains: tuple[float, ...],
                    expert_probability: float | None = None, seed: int = 0) -> dict[str, Any]:
     """Every gain from every trim in one batch; per gain: Lambda, feasibility, rollouts and labelled tables.
     With ``expert_probability`` (plain DAgger) the gains are ignored but for the batch layout: pass one."""
-    from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.evaluate.rollout import fly_reference
 
-    config: CDaggerConfig = project.cdagger
+    config: CDaggerConfig = settings.cdagger
     n = len(points)
     per_row_gain = np.repeat(np.array(gains), n)
-    aircraft = make_aircraft("source", project)
+    aircraft = make_aircraft("source", settings.fleet)
     aircraft.reset_to([p[0] for p in points] * len(gains), [p[1] for p in points] * len(gains))
-    mixed = MixedController(learner, project.ndi, per_row_gain, config, project.evaluate.sample_dt_s,
+    mixed = MixedController(learner, settings.ndi, per_row_gain, config, settings.evaluate.sample_dt_s,
                             expert_probability, seed)
     ids = [f"{maneuver.id}-vt{p[0]:g}-h{p[1]:g}-cg{g:g}" for g in gains for p in points]
-    rollouts = fly_reference(aircraft, mixed, reference, maneuver, project.evaluate, ids)
-    every = max(1, round(project.evaluate.sample_dt_s / aircraft.dt_s))
+    rollouts = fly_reference(aircraft, mixed, reference, maneuver, settings.evaluate, ids)
+    every = max(1, round(settings.evaluate.sample_dt_s / aircraft.dt_s))
     result = []
     for c, gain in enumerate(gains):
         chunk = rollouts[c * n : (c + 1) * n]
@@ -199,39 +218,15 @@ def fly_candidates(project: Any, learner: Any, reference: FloatArray, maneuver: 
     return {"candidates": result}
 
 
-def _code_hash() -> str:
-    """The learning and evaluation code an iteration runs: a change to it invalidates resumable iterations."""
-    import hashlib
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256()
-    for name in ("learn/cdagger.py", "learn/bc.py", "learn/policy.py", "learn/cores.py", "evaluate/rollout.py",
-                 "control/ndi.py"):
-        digest.update((root / name).read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def _input_hash(*parts: Any) -> str:
-    import hashlib
-    import json
-
-    payload = json.dumps([_code_hash(), *parts], sort_keys=True, default=str)
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
-
-
-def evaluate_alone(project: Any, model: Any, reference: FloatArray, maneuver: Any,
+def evaluate_alone(settings: Settings, model: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]]) -> tuple[dict[str, Any], list[Any]]:
     """The learner alone at 750/15,000 (first point), over ``points`` (the grid) and over the held-out trims:
     the paper's table, the envelope summary, and per point (vt, h, PQR-MSE, completed) for the envelope map."""
-    from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.evaluate.rollout import envelope_summary, eval_record, evaluate_points
-    from pilotcore.learn.bc import TorchPolicy
 
-    held_out = [(float(p[0]), float(p[1])) for p in project.cdagger.held_out]
-    runs = evaluate_points(make_aircraft("source", project),
-                           WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s),
-                           reference, maneuver, project.evaluate, [*points, *held_out])
+    held_out = [(float(p[0]), float(p[1])) for p in settings.cdagger.held_out]
+    runs = evaluate_points(make_aircraft("source", settings.fleet),
+                           WindowPolicyController(TorchPolicy(model), settings.evaluate.sample_dt_s),
+                           reference, maneuver, settings.evaluate, [*points, *held_out])
     grid, off = runs[: len(points)], runs[len(points) :]
     record = {**eval_record(grid[0], maneuver.id, "source", "cdagger", ""), **envelope_summary(grid),
               "envelope": [[r.vt_fps, r.h_ft, r.metrics["pqr_mse"], r.completed] for r in runs]}
@@ -242,23 +237,22 @@ def evaluate_alone(project: Any, model: Any, reference: FloatArray, maneuver: An
     return record, runs
 
 
-def run_iteration(project: Any, maneuver: Any, model: Any, reference: FloatArray, data: dict[str, FloatArray],
+def run_iteration(settings: Settings, maneuver: Any, model: Any, reference: FloatArray, data: dict[str, FloatArray],
                   k: int, points: list[tuple[float, float]], method: str = "cdagger") -> dict[str, Any]:
     """One pass of Algorithm 1 (or of plain DAgger): data collection, aggregation, e_pqr, retraining (in place
     on ``model``/``data``)."""
     import dataclasses
 
-    from pilotcore.learn.bc import TorchPolicy, fit, make_windows, split_rollouts
 
-    config: CDaggerConfig = project.cdagger
+    config: CDaggerConfig = settings.cdagger
     if method == "cdagger":
-        search = fly_candidates(project, TorchPolicy(model), reference, maneuver, points, config.gain_candidates)
+        search = fly_candidates(settings, TorchPolicy(model), reference, maneuver, points, config.gain_candidates)
         candidates = search["candidates"]
         best = choose_gain(config.gain_candidates, np.array([c["lambda_sum"] for c in candidates]),
                            np.array([c["feasible"] for c in candidates]))
     else:
         beta = config.dagger_beta ** (k - 1)
-        candidates = fly_candidates(project, TorchPolicy(model), reference, maneuver, points, (1.0,),
+        candidates = fly_candidates(settings, TorchPolicy(model), reference, maneuver, points, (1.0,),
                                     expert_probability=beta, seed=config.seed + k)["candidates"]
         candidates[0]["gain"], best = None, 0
     chosen = candidates[best]
@@ -276,7 +270,7 @@ def run_iteration(project: Any, maneuver: Any, model: Any, reference: FloatArray
     if method == "dagger":
         record["expert_probability"] = config.dagger_beta ** (k - 1)
     if not record["converged"]:
-        split = split_rollouts(list(data), project.bc.seed)
+        split = split_rollouts(list(data), settings.bc.seed)
         window = model.arch.window
         train = make_windows(data, split["train"], window)
         validation = make_windows(data, split["validation"], window)
@@ -289,142 +283,9 @@ def run_iteration(project: Any, maneuver: Any, model: Any, reference: FloatArray
             validation = type(validation)(validation.inputs[validation_keep], validation.targets[validation_keep],
                                           [validation.rollouts[i] for i in validation_keep])
             record["train_windows_used"] = len(keep)
-        bc_config = dataclasses.replace(project.bc, epochs=config.epochs_per_iteration,
+        bc_config = dataclasses.replace(settings.bc, epochs=config.epochs_per_iteration,
                                         learning_rate=config.learning_rate)
         record["training"] = fit(model, train, validation, bc_config, label=f"{method} {maneuver.id} it{k}")
     return {"record": record, "new": new, "rollouts": chosen["rollouts"]}
 
 
-def _write_partition(table: FloatArray, rollout_id: str, path: Any, metadata: dict[str, Any]) -> None:
-    from pilotcore.data.demos import demo_table
-    from pilotcore.data.io import write_parquet
-
-    columns = demo_table(table[:, :N_OBSERVATION_COLUMNS], rollout_id)
-    extra = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda", *LABEL_COLUMNS)
-    for j, name in enumerate(extra):
-        columns = columns.append_column(name, pa.array(table[:, N_OBSERVATION_COLUMNS + j]))
-    write_parquet(columns.select([*columns.column_names[:18], *extra, "rollout_id"]), path, metadata)
-
-
-def _read_partitions(folder: Any, rollout_ids: list[str]) -> dict[str, FloatArray]:
-    tables = {}
-    for rollout_id in rollout_ids:
-        table = pq.read_table(folder / f"{rollout_id}.parquet")
-        tables[rollout_id] = np.column_stack([table.column(c).to_numpy() for c in table.column_names
-                                              if c != "rollout_id"])
-    return tables
-
-
-def run_maneuver(project: Any, maneuver_id: str, bc_model: Any, lake: Any, references: Any, out_data: Any,
-                 out_models: Any, iterations: int | None = None, method: str = "cdagger",
-                 out_recordings: Any = None) -> dict[str, Any]:
-    """All iterations for one maneuver; iterations already on disk with the same inputs are reused (resume).
-
-    ``out_recordings``: one Rerun file per iteration (``iter_<k>.rrd``, the rollouts that became data, lambda
-    on the timeline) under ``<out_recordings>/<maneuver>/``."""
-    import json
-    import shutil
-    from pathlib import Path
-
-    from pilotcore import maneuvers
-    from pilotcore.learn.bc import load_rollouts
-    from pilotcore.learn.policy import load_model, save_model
-    from pilotcore.learn.sweep import load_reference, reference_path
-    from pilotcore.record import write_recording
-
-    if method not in METHODS:
-        raise ValueError(f"method: unknown '{method}'; known: {', '.join(METHODS)}")
-    maneuver = maneuvers.get(maneuver_id)
-    model, card = load_model(Path(bc_model))
-    reference = load_reference(reference_path(Path(references), project, maneuver_id))
-    data = load_rollouts(Path(lake), maneuver_id)
-    grid = list(project.sweep.grid.points())
-    points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
-    bc_metrics, _ = evaluate_alone(project, model, reference, maneuver, points)
-    history: list[dict[str, Any]] = [{"iteration": 0, **bc_metrics, "policy": "bc"}]
-    parent = card["weights_sha256"]
-    for k in range(1, (iterations or project.cdagger.iterations) + 1):
-        directory = Path(out_models) / maneuver_id / f"iter_{k}"
-        key = _input_hash(method, parent, card.get("data_hash"), project.cdagger, project.ndi, project.evaluate,
-                          project.bc, k, sorted(data))
-        saved = directory / "card.json"
-        partition = Path(out_data) / f"iter={k}" / f"maneuver={maneuver_id}"
-        done = json.loads(saved.read_text()) if saved.exists() else {}
-        written = done.get("iteration", {}).get("rollouts")
-        if (done.get("input_hash") == key and written is not None
-                and all((partition / f"{r}.parquet").exists() for r in written)):
-            # Resume: this iteration already ran with these inputs; take exactly the files it wrote.
-            model, it_card = load_model(directory)
-            data.update(_read_partitions(partition, written))
-            record = it_card["iteration"]
-        else:
-            shutil.rmtree(partition, ignore_errors=True)  # a stale partition of another run must not leak in
-            result = run_iteration(project, maneuver, model, reference, data, k, points, method)
-            record = {**result["record"], "rollouts": sorted(result["new"])}
-            for rollout_id, table in result["new"].items():
-                _write_partition(table, rollout_id, partition / f"{rollout_id}.parquet",
-                                 {"maneuver": maneuver_id, "iteration": k, "producer": method,
-                                  "labels": "expert (NDI) commands in the label_* columns", "gain": record["gain"]})
-            if out_recordings is not None:
-                path = Path(out_recordings) / maneuver_id / f"iter_{k}.rrd"
-                write_recording(path, f"{method}-{maneuver_id}-it{k}", [
-                    (r.rollout_id, r.table, f"{method} iteration {k}, c_g {record['gain']}, "
-                     f"{r.terminated_reason or 'flown to the end'}") for r in result["rollouts"]])
-                record["recording"] = str(path)
-            metrics, _ = evaluate_alone(project, model, reference, maneuver, points)
-            record = {**record, **metrics, "recording": record.get("recording", ""), "policy": f"{method}_it{k}"}
-            save_model(model, directory, {**card, "stage": method, "iteration": record, "input_hash": key,
-                                          "parent_weights_sha256": parent})
-        history.append(record)
-        parent = json.loads(saved.read_text())["weights_sha256"]
-        if record.get("converged"):
-            break
-    final = select_final(history)
-    model, final_card = load_model(Path(out_models) / maneuver_id / f"iter_{final['iteration']}")
-    save_model(model, Path(out_models) / maneuver_id,
-               {**final_card, "history_len": len(history), "selected_iteration": final["iteration"],
-                "selection": "best grid completion, then lowest PQR-MSE at 750/15,000"})
-    return {"history": history, "final": final}
-
-
-def select_final(history: list[dict[str, Any]]) -> dict[str, Any]:
-    """The iteration handed on (to transfer learning): the best completion over the training grid, then the
-    lowest PQR-MSE at 750/15,000. Only training trims decide; the held-out trims stay unseen. Algorithm 1's
-    stopping rule (e_pqr < epsilon) still decides when the iterations end."""
-    return max(history[1:] or history, key=lambda h: (h["completion_rate"], -h["pqr_mse"]))
-
-
-def write_reports(results: dict[str, dict[str, Any]], project: Any, method: str, reports: Any) -> None:
-    """Per maneuver (``results``: what :func:`run_maneuver` returned), the envelope map of BC beside the
-    selected iteration (``<method>_<maneuver>_envelope.png``) and the table of iterations (``<method>.md``),
-    the paper's numbers beside ours."""
-    from pathlib import Path
-
-    from pilotcore.data.io import atomic_path
-    from pilotcore.evaluate import paper
-    from pilotcore.evaluate.figures import plot_envelope_comparison
-
-    reports = Path(reports)
-    held_out = [(float(p[0]), float(p[1])) for p in project.cdagger.held_out]
-    name = "C-DAgger" if method == "cdagger" else "DAgger"
-    lines = [f"# {name} on the source, learner alone at 750 ft/s / 15,000 ft (MSE rad²/s²)", "",
-             "Grid: completion over the training trims; held-out: over `cdagger.held_out`, never trained on.", ""]
-    for maneuver, result in results.items():
-        history, final = result["history"], result["final"]
-        plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
-                                 held_out, f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
-        lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | held-out |"
-                  " c_g | Lambda/samples | aggregate |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for h in history:
-            row = "bc" if h["iteration"] == 0 else f"it{h['iteration']}"
-            published = paper.CDAGGER.get(maneuver, {}).get(row, {}).get("pqr_mse") if method == "cdagger" else None
-            held = h.get("held_out_completion_rate")
-            lines.append(
-                f"| {row} | {h['p_mse']:.4g} | {h['q_mse']:.4g} | {h['r_mse']:.4g} | {h['pqr_mse']:.4g} | "
-                f"{published if published is not None else '—'} | {'yes' if h['completed'] else 'no'} | "
-                f"{100 * h['completion_rate']:.0f} % | {'—' if held is None else f'{100 * held:.0f} %'} | "
-                f"{h.get('gain') if h.get('gain') is not None else '—'} | "
-                f"{h.get('lambda_fraction', float('nan')):.2f} | {h.get('aggregate_samples', '—')} |")
-        lines += ["", f"Handed on: iteration {final['iteration']} (best grid completion, then lowest PQR-MSE).", ""]
-    with atomic_path(reports / f"{method}.md") as tmp:
-        tmp.write_text("\n".join(lines))

@@ -31,16 +31,6 @@ def run_key(config: Any, *arrays: np.ndarray) -> str:
     return digest.hexdigest()
 
 
-def code_hash(*relative: str) -> str:
-    """SHA-256 of pilotcore source files (paths relative to the package): a code change invalidates a resume."""
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256()
-    for name in relative:
-        digest.update(name.encode())
-        digest.update((root / name).read_bytes())
-    return digest.hexdigest()
-
-
 def save(path: Path, key: str, state: dict[str, Any]) -> None:
     """Write ``state`` under ``key`` atomically (temporary name, fsync, rename)."""
     with atomic_path(path) as tmp:

@@ -34,9 +34,10 @@ from stable_baselines3.common.utils import polyak_update
 from torch import nn
 from torch.nn import functional
 
+from pilotcore import hold
+from pilotcore.closure import code_hash
 from pilotcore.data.io import atomic_path
-from pilotcore.data.schema import ObsIndex
-from pilotcore.errors import PilotcoreError
+from pilotcore.errors import ConfigError, PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.cores import torch_threads
@@ -85,8 +86,6 @@ class AdaptConfig:
     threads: int = 2
 
     def validate(self, where: str) -> None:
-        from pilotcore.errors import ConfigError
-
         if self.warmup_steps < 0:
             raise ConfigError(f"{where}.warmup_steps: must be >= 0, got {self.warmup_steps}")
         if self.aircraft not in ("target", "updated_target", "source"):
@@ -300,7 +299,7 @@ def train(make_env: Any, config: AdaptConfig, label: str, checkpoint: Path | Non
     model = make_td3(Monitor(make_env()), config)
     callback = CurveCallback(label, config.timesteps, make_env(), config.eval_every)
     run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
-                                        checkpoint_store.code_hash(*_TRAINING_CODE)]) if checkpoint else ""
+                                        code_hash(__name__)]) if checkpoint else ""
     saved = checkpoint_store.load(checkpoint, run_key, label)
     before = 0.0
     if saved is not None:
@@ -316,6 +315,7 @@ def train(make_env: Any, config: AdaptConfig, label: str, checkpoint: Path | Non
         assert checkpoint is not None
         checkpoint_store.save(checkpoint, run_key, _training_state(
             model, callback, before + time.perf_counter() - start, finished))
+        hold.point("td3-step", model.num_timesteps)
 
     if checkpoint is not None:
         callback.on_boundary, callback.every_s = save, checkpoint_every_s
@@ -327,8 +327,6 @@ def train(make_env: Any, config: AdaptConfig, label: str, checkpoint: Path | Non
     return model, {"episodes": callback.rows, "evaluations": callback.evaluations}, seconds
 
 
-_TRAINING_CODE = ("learn/residual.py", "learn/env.py", "learn/bc.py", "learn/policy.py", "evaluate/rollout.py",
-                  "aircraft/jsbsim_backend.py")
 _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
@@ -473,36 +471,6 @@ class ResidualController:
             self.held = np.clip(base + self.config.c_rl * residual, COMMAND_LOW, COMMAND_HIGH)
         self.step += 1
         return self.held, np.ones(len(self.held))
-
-
-class SourceModelNDI:
-    """The NDI expert built on the *source* model, flown on any aircraft from its observations alone (the
-    baseline a user would try instead of learning): the source state is filled from the 18 observed columns,
-    power from the throttle's gear, actuator positions from the surface columns."""
-
-    def __init__(self, ndi_config: Any, source_params: Any) -> None:
-        self.config, self.source_params = ndi_config, source_params
-        self.controller: Any = None
-        self.p = np.zeros((0, 0))
-
-    def reset(self, aircraft: Any) -> None:
-        from pilotcore.aircraft import f16
-        from pilotcore.control.ndi import NDIController
-
-        self.controller = NDIController(self.config, aircraft.n)
-        self.p = f16.params_matrix(self.source_params.as_vector(), aircraft.n)
-
-    def __call__(self, aircraft: Any, omega_ref: FloatArray, omega_dot_ref: FloatArray, throttle_ref: FloatArray,
-                 dt_s: float) -> tuple[FloatArray, FloatArray]:
-        from pilotcore.aircraft.state import N_STATES, StateIndex
-
-        obs = aircraft.observation()
-        x = np.zeros((len(obs), N_STATES))
-        x[:, StateIndex.VT_FPS : StateIndex.H_FT + 1] = obs[:, ObsIndex.VT_FPS : ObsIndex.H_FT + 1]
-        throttle = obs[:, ObsIndex.THROTTLE]
-        x[:, StateIndex.POW_PCT] = np.where(throttle <= 0.77, 64.94 * throttle, 217.38 * throttle - 117.38)
-        x[:, StateIndex.ELEVATOR_DEG :] = obs[:, ObsIndex.ELEVATOR_DEG :]
-        return self.controller.commands(x, self.p, omega_ref, omega_dot_ref, throttle_ref, dt_s), np.zeros(len(obs))
 
 
 def replace_env(config: AdaptConfig, **changes: Any) -> AdaptConfig:

@@ -16,6 +16,8 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 
+from pilotcore.data.demos import read_demo
+from pilotcore.data.io import write_parquet
 from pilotcore.data.schema import ObsIndex
 
 FloatArray = npt.NDArray[np.float64]
@@ -64,8 +66,6 @@ def to_table(reference: FloatArray) -> pa.Table:
 
 def write_references(demo_paths: list[Path], out_dir: Path, config: ReferenceConfig, limits: Any) -> list[Path]:
     """Extract and write the references of every demo (``<out_dir>/<demo stem>.parquet``), with metadata."""
-    from pilotcore.data.demos import read_demo
-    from pilotcore.data.io import write_parquet
 
     written = []
     for path in sorted(demo_paths):
@@ -79,3 +79,22 @@ def write_references(demo_paths: list[Path], out_dir: Path, config: ReferenceCon
         })
         written.append(out)
     return written
+
+
+PAPER_TRIM = (750.0, 15000.0)
+
+
+def reference_path(references_dir: Path, trim: tuple[float, float], maneuver: str) -> Path:
+    """The reference file of ``maneuver`` extracted from the demo flown at ``trim`` (vt_fps, h_ft)."""
+    return references_dir / f"{demo_name(maneuver, *trim)}.parquet"
+
+
+def load_reference(path: Path) -> FloatArray:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return np.column_stack([table.column(c).to_numpy() for c in REFERENCE_TABLE_COLUMNS])
+
+
+def demo_name(maneuver_id: str, vt_fps: float, h_ft: float) -> str:
+    return f"{maneuver_id}_vt{vt_fps:g}_h{h_ft:g}"

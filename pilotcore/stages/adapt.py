@@ -13,62 +13,43 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from pilotcore import maneuvers
+from pilotcore.aircraft.factory import make_aircraft
+from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, heavier, model_mass_balance
+from pilotcore.control.ndi import SourceModelNDI
+from pilotcore.data.io import atomic_path, write_json
+from pilotcore.evaluate.figures import plot_trajectories
+from pilotcore.evaluate.rollout import WindowPolicyController, eval_record, fly_point
 from pilotcore.learn import residual
-from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
+from pilotcore.learn.bc import TorchPolicy
+from pilotcore.learn.checkpoint import CHECKPOINT_ROOT, run_key
+from pilotcore.learn.env import ENV_ID, ManeuverTrackingEnv
+from pilotcore.learn.policy import load_model
+from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.record import write_curves, write_recording
+from pilotcore.stages.project import source_params, target_params
 
 CHECKPOINTS = CHECKPOINT_ROOT / "adapt"
 """Where the stage's TD3 training checkpoints live until its outputs are written."""
 
 
-def residual_controller(directory: Path, reference: Any) -> Any:
-    """``pilot eval --policy models/adapt/<maneuver>``: the combined policy of a residual model directory,
-    its base policy checked against the hash in the card."""
-    from pilotcore.errors import PilotcoreError
-    from pilotcore.learn.bc import TorchPolicy
-    from pilotcore.learn.env import EnvConfig
-    from pilotcore.learn.policy import load_model
-
-    actor, card = residual.load_residual(directory)
-    base = None
-    if card.get("base"):
-        base_model, base_card = load_model(Path(card["base"]["path"]))
-        if base_card["weights_sha256"] != card["base"]["weights_sha256"]:
-            raise PilotcoreError(f"{directory}: its base policy {card['base']['path']} changed since training "
-                                 "(weights SHA-256 differs); re-run the adapt stage")
-        base = TorchPolicy(base_model)
-    return residual.ResidualController(base, actor, reference, EnvConfig(**card["env"])), card
-
-
 def _fly(aircraft: Any, controller: Any, reference: Any, maneuver: Any, project: Any, point: Any) -> Any:
-    from pilotcore.evaluate.rollout import fly_point
-
     return fly_point(aircraft, controller, reference, maneuver, project.evaluate, point)
 
 
 def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: Path, models: Path,
                    checkpoints: Path | None = None) -> dict[str, Any]:
-    from pilotcore import maneuvers
-    from pilotcore.aircraft.factory import make_aircraft
-    from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, model_mass_balance
-    from pilotcore.config import source_params, target_params
-    from pilotcore.evaluate.rollout import WindowPolicyController, eval_record
-    from pilotcore.learn.bc import TorchPolicy
-    from pilotcore.learn.checkpoint import run_key
-    from pilotcore.learn.env import ENV_ID, ManeuverTrackingEnv
-    from pilotcore.learn.policy import load_model
-    from pilotcore.learn.sweep import load_reference, reference_path
-    from pilotcore.learn.transfer import heavier
 
     config: residual.AdaptConfig = project.adapt
     maneuver = maneuvers.get(maneuver_id)
-    reference = load_reference(reference_path(references, project, maneuver_id))
+    reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver_id))
     point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
     base_dir = tl_models / maneuver_id
     base_model, base_card = load_model(base_dir)
     base = TorchPolicy(base_model)
 
     def plane() -> Any:
-        return make_aircraft(config.aircraft, project)
+        return make_aircraft(config.aircraft, project.fleet)
 
     depends = run_key([base_card["weights_sha256"], repr(project.aircraft), dataclasses.asdict(project.evaluate),
                        point], reference)
@@ -104,14 +85,14 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     actor, _ = residual.load_residual(models / "adapt" / maneuver_id)
     scratch_actor, _ = residual.load_residual(models / "adapt_scratch" / maneuver_id)
     period = project.evaluate.sample_dt_s
-    updated = make_aircraft(config.aircraft, project)
+    updated = make_aircraft(config.aircraft, project.fleet)
     runs = {
-        "tl_nominal_target": _fly(make_aircraft("target", project), WindowPolicyController(base, period), reference,
-                                  maneuver, project, point),
+        "tl_nominal_target": _fly(make_aircraft("target", project.fleet), WindowPolicyController(base, period),
+                                  reference, maneuver, project, point),
         "tl": _fly(updated, WindowPolicyController(base, period), reference, maneuver, project, point),
         "tl_td3": _fly(updated, residual.ResidualController(base, actor, reference, config.env), reference, maneuver,
                        project, point),
-        "ndi_source_model": _fly(updated, residual.SourceModelNDI(project.ndi, source_params(project)), reference,
+        "ndi_source_model": _fly(updated, SourceModelNDI(project.ndi, source_params(project)), reference,
                                  maneuver, project, point),
         "td3_scratch": _fly(updated, residual.ResidualController(None, scratch_actor, reference, scratch_config.env),
                             reference, maneuver, project, point),
@@ -144,8 +125,6 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pilotcore.data.io import atomic_path, write_json
-    from pilotcore.evaluate.figures import plot_trajectories
 
     config = project.adapt
     lines = ["# Residual TD3 on the updated target", "",
@@ -217,8 +196,6 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
                 reports: Path, plots: Path) -> dict[str, Any]:
     """The stage's outputs from every maneuver's :func:`adapt_maneuver` result: the Rerun recordings of all
     rollouts and of the training curves, ``metrics/adapt.json``, the report and the plots."""
-    from pilotcore.data.io import write_json
-    from pilotcore.record import write_curves, write_recording
 
     write_recording(recording, "adapt", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
                                          for m, r in results.items() for name, run in r["runs"].items()])

@@ -13,13 +13,16 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
 from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.source import SourceAircraft, normalise_controls
 from pilotcore.aircraft.trim import TrimResult, trim
+from pilotcore.errors import ConfigError
 
 JSBSIM_STATE_PROPERTIES = (
     "velocities/vt-fps",
@@ -129,7 +132,6 @@ def bench_jsbsim(model: str, min_seconds: float) -> dict[str, Any]:
 
 def bench_jsbsim_interface(model: str, batch_sizes: Sequence[int], min_seconds: float) -> list[dict[str, Any]]:
     """JSBSim through pilotcore's target interface (JSBSimAircraft.step, one call per step), per batch size."""
-    from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
 
     rows = []
     for n in batch_sizes:
@@ -171,7 +173,7 @@ def process_start_seconds() -> dict[str, float]:
 def bench_sim(
     params: AircraftParams, batch_sizes: Sequence[int], min_seconds: float, models: Sequence[str] = ("f16",)
 ) -> dict[str, Any]:
-    """The ``pilot bench sim --json`` object of DESIGN.md."""
+    """The ``pilot bench sim --json`` object."""
     start = process_start_seconds()
     source = bench_source(params, batch_sizes, min_seconds)
     jsb = [bench_jsbsim(model, min_seconds) for model in models]
@@ -187,3 +189,20 @@ def bench_sim(
         "process_start": start,
         "cpu_count": os.cpu_count(),
     }
+
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """``pilot bench sim`` settings."""
+
+    batch_sizes: tuple[int, ...] = (1, 64, 1024, 4096, 16384)
+    min_seconds: float = 1.0
+    """Measure each size for at least this long (best of three repeats)."""
+
+    def validate(self, where: str) -> None:
+        for i, n in enumerate(self.batch_sizes):
+            if n < 1:
+                raise ConfigError(f"{where}.batch_sizes[{i}]: must be >= 1, got {n}")
+        if self.min_seconds <= 0.0:
+            raise ConfigError(f"{where}.min_seconds: must be > 0, got {self.min_seconds!r}")

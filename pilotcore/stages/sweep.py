@@ -24,20 +24,17 @@ import pyarrow as pa
 from pilotcore import __version__, maneuvers
 from pilotcore.aircraft.source import SourceAircraft
 from pilotcore.aircraft.trim import trim
-from pilotcore.config import ProjectParams, source_params
-from pilotcore.control.recording import demo_name
-from pilotcore.data.io import atomic_path, read_metadata, write_json, write_parquet
+from pilotcore.closure import code_hash
+from pilotcore.data.io import atomic_path, read_metadata, rollout_id, write_json, write_parquet
 from pilotcore.data.schema import OBSERVATION_COLUMNS, UNITS
 from pilotcore.evaluate.rollout import ROLLOUT_EXTRA_COLUMNS, NDIPolicy, Rollout, fly_reference
 from pilotcore.learn import checkpoint
-from pilotcore.maneuvers.reference import REFERENCE_TABLE_COLUMNS
+from pilotcore.maneuvers.reference import PAPER_TRIM, reference_path
 from pilotcore.record import write_recording
+from pilotcore.stages.project import ProjectParams, source_params
 
 FloatArray = npt.NDArray[np.float64]
 ROLLOUT_COLUMNS: tuple[str, ...] = (*OBSERVATION_COLUMNS, *ROLLOUT_EXTRA_COLUMNS)
-PAPER_TRIM = (750.0, 15000.0)
-_ROLLOUT_CODE = ("learn/sweep.py", "evaluate/rollout.py", "control/ndi.py", "aircraft/f16.py", "aircraft/source.py",
-                 "aircraft/trim.py", "aircraft/tables.py", "aircraft/params.py", "maneuvers/__init__.py")
 
 
 @dataclass(frozen=True)
@@ -51,21 +48,6 @@ def chunks(project: ProjectParams) -> list[Chunk]:
     points = project.sweep.grid.points()
     parts = np.array_split(np.arange(len(points)), min(project.sweep.chunks, len(points)))
     return [Chunk(m, tuple(points[i] for i in part)) for m in project.sweep.maneuvers for part in parts]
-
-
-def reference_path(references_dir: Path, project: ProjectParams, maneuver: str) -> Path:
-    return references_dir / f"{demo_name(maneuver, project.sweep.demo_vt_fps, project.sweep.demo_h_ft)}.parquet"
-
-
-def load_reference(path: Path) -> FloatArray:
-    import pyarrow.parquet as pq
-
-    table = pq.read_table(path)
-    return np.column_stack([table.column(c).to_numpy() for c in REFERENCE_TABLE_COLUMNS])
-
-
-def rollout_id(maneuver: str, vt_fps: float, h_ft: float) -> str:
-    return f"{maneuver}-vt{vt_fps:g}-h{h_ft:g}"
 
 
 def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> list[Rollout]:
@@ -92,7 +74,7 @@ def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> li
 
 def chunk_key(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> str:
     """Everything a chunk's rollouts depend on: code, source aircraft, NDI, sampling, its trims, the reference."""
-    config = [checkpoint.code_hash(*_ROLLOUT_CODE), source_params(project).content_hash(),
+    config = [code_hash(__name__), source_params(project).content_hash(),
               dataclasses.asdict(project.sim), dataclasses.asdict(project.ndi), dataclasses.asdict(project.evaluate),
               chunk.maneuver, chunk.points]
     return checkpoint.run_key(config, reference)[:20]
@@ -190,7 +172,7 @@ def _write_partitions(project: ProjectParams, results: dict[str, list[Rollout]],
                       references_dir: Path) -> None:
     params = source_params(project)
     for maneuver, rollouts in results.items():
-        reference_meta = read_metadata(reference_path(references_dir, project, maneuver))
+        reference_meta = read_metadata(reference_path(references_dir, project.sweep.demo_trim, maneuver))
         for r in rollouts:
             if not r.completed:
                 continue

@@ -1,7 +1,7 @@
 """The paper-style results, generated from ``metrics/*.json`` (never typed by hand).
 
-:func:`results_markdown` renders the tables; :func:`update_readme` replaces the block between
-``<!-- results:start -->`` and ``<!-- results:end -->`` in the README with them.
+:func:`results_markdown` renders the tables; :func:`update_page` replaces the block between
+``<!-- results:start -->`` and ``<!-- results:end -->`` of a documentation page (docs/results.md) with them.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate import paper
 
@@ -144,14 +145,12 @@ def results_markdown(metrics: Path) -> str:
     return "\n".join(lines)
 
 
-def update_readme(readme: Path, markdown: str) -> None:
-    """Replace the generated results block of ``readme`` (atomically); a README without the markers is refused."""
-    from pilotcore.data.io import atomic_path
-
-    text = readme.read_text()
+def update_page(page: Path, markdown: str) -> None:
+    """Replace the generated results block of ``page`` (atomically); a page without the markers is refused."""
+    text = page.read_text()
     if START not in text or END not in text:
-        raise PilotcoreError(f"{readme}: no '{START}' ... '{END}' block to fill")
+        raise PilotcoreError(f"{page}: no '{START}' ... '{END}' block to fill")
     head, rest = text.split(START, 1)
     _, tail = rest.split(END, 1)
-    with atomic_path(readme) as tmp:
+    with atomic_path(page) as tmp:
         tmp.write_text(f"{head}{START}\n{markdown}\n{END}{tail}")

@@ -17,8 +17,8 @@ from pilotcore import __version__
 from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.state import CONTROL_NAMES, STATE_NAMES
 from pilotcore.aircraft.trim import TrimResult, trim
-from pilotcore.config import GridConfig
 from pilotcore.data.io import write_json, write_parquet
+from pilotcore.stages.project import GridConfig
 
 
 def run(params: AircraftParams, grid: GridConfig) -> TrimResult:

@@ -1,0 +1,49 @@
+"""``pilot bench bc``: behaviour-cloning training and inference rates."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from pilotcore.learn.bc import _loss
+from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, PolicyArchitecture, parameter_counts
+
+
+def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2) -> dict[str, Any]:
+    """Training windows/s in float32 and bfloat16 autocast, epoch time for the paper's 39,480 windows, and
+    policy inference for a batch of 56 aircraft; all in this process, on random windows of the right shape."""
+    import resource
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = CompositeLSTMPolicy(architecture, np.zeros(N_FEATURES), np.ones(N_FEATURES))
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.rand(64, architecture.window, N_FEATURES)
+    y = torch.rand(64, 4)
+    rows: dict[str, Any] = {"parameters": parameter_counts(model)}
+    for name, use_bf16 in (("float32", False), ("bfloat16_autocast", True)):
+        done, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds or done == 0:
+            loss = _loss(model, x, y, 1.0, use_bf16)
+            optimiser.zero_grad()
+            loss.backward()  # type: ignore[no-untyped-call]
+            optimiser.step()
+            done += len(x)
+        rate = done / (time.perf_counter() - start)
+        rows[name] = {"train_windows_per_s": rate, "paper_epoch_s": 39_480 / rate}
+    model.eval()
+    batch = torch.rand(56, architecture.window, N_FEATURES)
+    calls, start = 0, time.perf_counter()
+    with torch.no_grad():
+        while time.perf_counter() - start < seconds or calls == 0:
+            model(batch)
+            calls += 1
+    rows["inference_56_aircraft"] = {"policy_calls_per_s": calls / (time.perf_counter() - start),
+                                     "aircraft_decisions_per_s": 56 * calls / (time.perf_counter() - start)}
+    rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rows["speedup_bf16_vs_float32"] = (rows["bfloat16_autocast"]["train_windows_per_s"]
+                                       / rows["float32"]["train_windows_per_s"])
+    return rows
