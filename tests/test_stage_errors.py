@@ -78,3 +78,19 @@ def test_a_params_typo_stops_every_stage_before_it_runs(repo_root: Path, tmp_pat
     _refused([stage, "--params", str(tmp_path / "params.yaml")],
              "bc.learning_rte: unknown key (did you mean 'learning_rate'?)")
     assert set(tmp_path.rglob("*")) == before
+
+
+def test_a_one_trim_grid_is_refused_by_behaviour_cloning_in_one_line(tmp_path: Path, repo_root: Path) -> None:
+    """One rollout cannot be split into training and validation: one line naming sweep.grid, no traceback."""
+    import numpy as np
+
+    from pilotcore.data.demos import demo_table
+    from pilotcore.data.io import write_parquet
+    from pilotcore.learn import bc
+
+    lake = tmp_path / "lake" / "maneuver=split_s" / "vt=750" / "h=15000"
+    table = np.zeros((60, 22))
+    columns = demo_table(table[:, :18], "split_s-vt750-h15000")
+    write_parquet(columns, lake / "part-0.parquet", {"maneuver": "split_s"})
+    with pytest.raises(ConfigError, match=r"sweep\.grid: 1 completed split_s rollout\(s\) in .*needs at least 2"):
+        bc.train_policy(tmp_path / "lake", "split_s", bc.BCConfig())

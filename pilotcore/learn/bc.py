@@ -231,6 +231,9 @@ def train_policy(lake: Path, maneuver: str, config: BCConfig,
     """Windows from the lake, split by rollout, fit (resumable at ``checkpoint``); the model and its card."""
     tables = load_rollouts(lake, maneuver)
     split = split_rollouts(list(tables), config.seed)
+    if not split["train"]:
+        raise ConfigError(f"sweep.grid: {len(tables)} completed {maneuver} rollout(s) in {lake}; behaviour cloning "
+                          "splits by rollout and needs at least 2 (one to train on, one to validate)")
     window = config.architecture.window
     data = {name: make_windows(tables, ids, window) for name, ids in split.items()}
     lo, span = normaliser(data["train"])
