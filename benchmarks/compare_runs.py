@@ -73,7 +73,7 @@ def same(a: Path, b: Path) -> bool:
         try:
             return bool(_strip(json.loads(a.read_text())) == _strip(json.loads(b.read_text())))
         except json.JSONDecodeError:
-            pass
+            return a.read_bytes() == b.read_bytes()  # not JSON after all: compare as written
     return a.read_bytes() == b.read_bytes()
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ruamel.yaml import YAML
+import yaml
 
 from pilotcore.closure import closure_files
 from pilotcore.errors import ConfigError
@@ -54,10 +54,6 @@ def _is_code(dep: str) -> bool:
     return dep.split("/")[0] in CODE_ROOTS
 
 
-def _yaml() -> YAML:
-    return YAML(typ="safe")
-
-
 def _stages(document: Any, path: Path) -> Any:
     stages = document.get("stages") if isinstance(document, dict) else None
     if not stages:
@@ -67,7 +63,7 @@ def _stages(document: Any, path: Path) -> Any:
 
 def differences(dvc_yaml: Path, stages: Iterable[Stage] = STAGES) -> dict[str, dict[str, list[str]]]:
     """Per stage whose code entries differ from its import closure: ``missing`` and ``extra`` files."""
-    document = _yaml().load(dvc_yaml.read_text())
+    document = yaml.safe_load(dvc_yaml.read_text())
     written = _stages(document, dvc_yaml)
     found: dict[str, dict[str, list[str]]] = {}
     for stage in stages:

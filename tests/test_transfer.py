@@ -20,7 +20,7 @@ from pilotcore.learn.bc import normaliser
 from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, load_model, save_model
 from pilotcore.record import read_entity_rows
 from pilotcore.stages import tl as tl_stage
-from pilotcore.stages.project import load_params, target_params
+from pilotcore.stages.project import load_params
 
 TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
 
@@ -82,7 +82,7 @@ def test_cached_fast_path_equals_the_plain_forward_pass(demo: np.ndarray) -> Non
 def test_heavier_target_at_twenty_percent_is_params_yaml_updated_target(repo_root: Path) -> None:
     project = load_params(repo_root / "params.yaml")
     heavy = heavier(TargetParams(), 0.2, 20630.0, model_mass_balance("f16"))
-    updated = target_params(project.aircraft, "updated_target")
+    updated = project.fleet.targets["updated_target"]
     for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2", "ixz_slugft2"):
         assert getattr(heavy, name) == pytest.approx(getattr(updated, name)), name
     assert heavier(TargetParams(), 0.0, 20630.0, model_mass_balance("f16")) == TargetParams()

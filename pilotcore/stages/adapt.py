@@ -27,7 +27,7 @@ from pilotcore.learn.env import ENV_ID, ManeuverTrackingEnv
 from pilotcore.learn.policy import load_model
 from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.record import write_curves, write_recording
-from pilotcore.stages.project import source_params, target_params
+from pilotcore.stages.project import source_params
 
 CHECKPOINTS = CHECKPOINT_ROOT / "adapt"
 """Where the stage's TD3 training checkpoints live until its outputs are written."""
@@ -100,7 +100,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     rows = {name: eval_record(run, maneuver_id, "target" if name == "tl_nominal_target" else config.aircraft, name,
                               "") for name, run in runs.items()}
 
-    base_params = target_params(project.aircraft, "target")
+    base_params = project.fleet.targets["target"]
     mass, gross = model_mass_balance(base_params.model), gross_weight_lbf(base_params, *point)
     sweep = []
     for fraction in config.weight_sweep:

@@ -24,7 +24,6 @@ from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, parameter_co
 from pilotcore.learn.transfer import TransferConfig, demo_windows, file_sha256, fine_tune, trainable_names
 from pilotcore.maneuvers.reference import demo_name, load_reference
 from pilotcore.record import write_recording
-from pilotcore.stages.project import target_params
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -92,7 +91,7 @@ def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos:
             runs[f"{name}@{at[0]:g}/{at[1]:g}"] = run
             generalisation.append(eval_record(run, maneuver_id, "target", name, ""))
 
-    base_params = target_params(project.aircraft, "target")
+    base_params = project.fleet.targets["target"]
     base_mass, gross = model_mass_balance(base_params.model), gross_weight_lbf(base_params, *point)
     sweep = []  # the updated target of params.yaml is +20 % here; the adapt stage flies it by name
     for fraction in config.weight_sweep:
