@@ -188,39 +188,48 @@ def deployments(repo: str = ".", cron: str | None = None, interval_s: float | No
     ]
 
 
-async def _recover(repo: str) -> dict[str, int]:
-    """Runs a killed ``serve`` left behind: RUNNING or PENDING runs of this project's flows are marked Crashed
-    (their process is gone; that frees their concurrency slots), and watch runs scheduled for the downtime are
-    cancelled (the next interval checks once). Returns the counts."""
+DEPLOYMENTS = ("retrain/retrain-scheduled", "readapt/readapt-on-change", "watch-parameters/watch")
+
+
+async def _recover() -> dict[str, int]:
+    """Runs a stopped ``serve`` left behind on these deployments (served by one process at a time): RUNNING or
+    PENDING runs are marked Crashed (their process is gone; that frees their concurrency slots), and watch runs
+    scheduled for the downtime are cancelled (the next interval checks once). Returns the counts."""
     from datetime import datetime
 
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import (
-        FlowFilter,
-        FlowFilterName,
         FlowRunFilter,
+        FlowRunFilterDeploymentId,
         FlowRunFilterState,
         FlowRunFilterStateType,
     )
     from prefect.client.schemas.objects import StateType
+    from prefect.exceptions import ObjectNotFound
     from prefect.states import Cancelled, Crashed
 
-    names = [retrain_flow.name, readapt_flow.name, watch_flow.name]
     counts = {"crashed": 0, "cancelled": 0}
     now = datetime.now(UTC)
     async with get_client() as client:
-        runs = await client.read_flow_runs(
-            flow_filter=FlowFilter(name=FlowFilterName(any_=names)),
-            flow_run_filter=FlowRunFilter(state=FlowRunFilterState(type=FlowRunFilterStateType(
+        ids = {}
+        for name in DEPLOYMENTS:
+            try:
+                ids[name] = (await client.read_deployment_by_name(name)).id
+            except ObjectNotFound:
+                continue
+        if not ids:
+            return counts
+        runs = await client.read_flow_runs(flow_run_filter=FlowRunFilter(
+            deployment_id=FlowRunFilterDeploymentId(any_=list(ids.values())),
+            state=FlowRunFilterState(type=FlowRunFilterStateType(
                 any_=[StateType.RUNNING, StateType.PENDING, StateType.SCHEDULED]))))
-        flows = {f.id: f.name for f in await client.read_flows(flow_filter=FlowFilter(name=FlowFilterName(any_=names)))}
         for run in runs:
-            if run.parameters.get("repo") != repo or run.state is None:
+            if run.state is None:
                 continue
             if run.state.type in (StateType.RUNNING, StateType.PENDING):
                 await client.set_flow_run_state(run.id, Crashed(message="its serve process was stopped"))
                 counts["crashed"] += 1
-            elif flows.get(run.flow_id) == watch_flow.name and run.expected_start_time is not None \
+            elif run.deployment_id == ids.get(DEPLOYMENTS[2]) and run.expected_start_time is not None \
                     and run.expected_start_time < now and run.state.name != "AwaitingConcurrencySlot":
                 await client.set_flow_run_state(run.id, Cancelled(message="scheduled while serve was down"))
                 counts["cancelled"] += 1
@@ -232,7 +241,7 @@ def serve_all(repo: str = ".", interval_s: float | None = None,
     """Clean up after an earlier ``serve`` of this project (:func:`_recover`), then serve the deployments."""
     import asyncio
 
-    counts = asyncio.run(_recover(repo))
+    counts = asyncio.run(_recover())
     if any(counts.values()):
         print(f"serve: {counts['crashed']} runs of a stopped serve marked Crashed, {counts['cancelled']} late watch "
               "runs cancelled", flush=True)
