@@ -398,6 +398,7 @@ stages:
       - flows/adapt.py
       - pilotcore/__init__.py
       - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/change.py
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
@@ -427,6 +428,7 @@ stages:
       - pilotcore/learn/env.py
       - pilotcore/learn/policy.py
       - pilotcore/learn/residual.py
+      - pilotcore/learn/vecenv.py
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
@@ -450,14 +452,11 @@ stages:
       - recordings/adapt_training.rrd
       - reports/adapt:
           cache: false
+      - plots/adapt:
+          cache: false
     metrics:
       - metrics/adapt.json:
           cache: false
-    plots:
-      - plots/adapt:
-          cache: false
-          x: timesteps
-          y: episode_reward
 
   report:
     # The paper-style tables of every stage, from the metrics (`pilot report --page docs/results.md` also fills
@@ -479,3 +478,22 @@ stages:
     outs:
       - reports/results.md:
           cache: false
+
+plots:
+  # Residual TD3's learning curves per maneuver (`dvc plots show`): the return of every training episode and,
+  # at every evaluation, the PQR-MSE and completion of TL + the residual on the updated target.
+  - adapt-episode-reward:
+      x: timesteps
+      y:
+        plots/adapt/split_s.json: episode_reward
+        plots/adapt/chandelle.json: episode_reward
+  - adapt-evaluation-pqr-mse:
+      x: timesteps
+      y:
+        plots/adapt/split_s_evaluations.json: pqr_mse
+        plots/adapt/chandelle_evaluations.json: pqr_mse
+  - adapt-evaluation-completed:
+      x: timesteps
+      y:
+        plots/adapt/split_s_evaluations.json: completed
+        plots/adapt/chandelle_evaluations.json: completed

@@ -30,8 +30,11 @@ aircraft:
   target:
     model: f16
     fbw_override: true
-  # Updated target: heavier by 20 % of the f16's gross weight (20,630 lb: +4,126 lb on the empty weight),
-  # with the empty-aircraft inertias scaled by the same 1.2.
+  # Updated target: the design changes the paper names, together (docs/adaptation.md; `pilot change-sweep` shows
+  # where TL stops completing along them): heavier by 20 % of the f16's gross weight (20,630 lb: +4,126 lb on
+  # the empty weight) with the empty-aircraft inertias scaled by 1.2, the CG 2.5 in aft, smaller control
+  # surfaces (65 % of the elevator's and 45 % of the ailerons' deflection per unit command), and a 0.06 s lag in
+  # series with the actuators.
   updated_target:
     model: f16
     fbw_override: true
@@ -40,6 +43,10 @@ aircraft:
     iyy_slugft2: 66976.8
     izz_slugft2: 75720.0
     ixz_slugft2: -1178.4
+    cg_aft_in: 2.5
+    elevator_authority: 0.65
+    aileron_authority: 0.45
+    actuator_lag_s: 0.06
 
 sim:
   dt_s: 0.01
@@ -156,20 +163,34 @@ tl:
   seed: 0
 
 adapt:
-  # Residual TD3 (the paper's table): A = A_TL + c_rl * A_RL on the updated target, trained in simulation only.
+  # Residual TD3 (the paper's table): A = A_TL + C_RL * A_RL on the updated target, trained in simulation only.
+  # What each setting beyond the paper's bought, measured: docs/adaptation.md (`pilot bench adapt`).
   aircraft: updated_target
   env:
+    # Used as given only when c_rl_per_deviation is 0.
     c_rl: 0.1
     pqr_deviation_limit_rps: 1.0
     period_s: 0.05
-  timesteps: 8000
+    # 0: the paper's observation; above 0 it also holds the integrated rate errors (rad) over this.
+    integral_scale_rad: 0.0
+  # C_RL by the paper's rule, a larger change a larger C_RL: clip(c_rl_per_deviation x D, c_rl_min, 1), D the
+  # measured deviation of the updated target's rate response from the target's.
+  c_rl_per_deviation: 1.6
+  c_rl_min: 0.05
+  timesteps: 20000
+  # 8 aircraft side by side in one process, a quarter of a gradient step per environment step.
+  n_envs: 8
+  updates_per_step: 0.25
   # The first warmup_steps only fill the replay buffer, flown by TL + the zero residual + noise (no random
-  # actions); every eval_every steps one deterministic episode, the best actor is kept (step 0 = TL alone).
-  warmup_steps: 1000
-  # The critic learns alone first (the residual stays 0): without this the actor left zero within 2,000 steps
-  # and never scored better again (measured).
-  critic_only_updates: 4000
+  # actions); the critic learns alone first (the residual stays 0); every eval_every steps TL + the residual is
+  # flown through the evaluator and the best is kept (step 0 = TL alone).
+  warmup_steps: 800
+  critic_only_updates: 500
   eval_every: 2000
+  # Weight of the squared residual in the actor's loss: without it the actor left zero and never scored better
+  # again (measured).
+  residual_penalty: 1.0
+  layer_norm_critic: false
   learning_rate: 0.0001
   gamma: 0.99
   batch_size: 128
@@ -183,7 +204,8 @@ adapt:
   buffer_size: 200000
   # TD3 from scratch (no base policy) at the same budget, with full authority.
   scratch_c_rl: 1.0
-  weight_sweep: [0.0, 0.1, 0.2, 0.3, 0.4]
+  # Sizes of the design change TL and TL + TD3 are flown at (0: the target, 1: the updated target).
+  change_sweep: [0.0, 0.25, 0.5, 0.75, 1.0]
   seed: 0
   # One torch thread: the nets are small, and two threads were no faster (and much slower beside another job).
   threads: 1

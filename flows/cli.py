@@ -510,6 +510,45 @@ def bench_tl_command(
                f"peak RSS {rows['peak_rss_mb']:.0f} MB")
 
 
+@bench_app.command("adapt")
+@_friendly_errors
+def bench_adapt_command(
+    params: ParamsOption = Path("params.yaml"),
+    maneuver: Annotated[str, typer.Option("--maneuver", help="split_s or chandelle.")] = "split_s",
+    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    timesteps: Annotated[int, typer.Option("--timesteps", help="Environment steps per row.")] = 20000,
+    paper_size_base: Annotated[bool, typer.Option(
+        "--paper-size-base", help="Time with an untrained base policy of the paper's size (the paper profile's "
+        "cost per call); its tracking numbers mean nothing.")] = False,
+    only: Annotated[int | None, typer.Option("--only", help="Run the first row and this row only.")] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Residual TD3's levers side by side, from the paper's single-environment TD3 to params.yaml's, each at the
+    same number of environment steps: steps/s and what the kept actor flies."""
+    from pilotcore import maneuvers
+    from pilotcore.bench.adapt import bench
+    from pilotcore.stages.project import load_params
+
+    if timesteps < 1:
+        raise PilotcoreError(f"--timesteps: must be >= 1, got {timesteps}")
+    project = load_params(params)
+    maneuvers.get(maneuver)
+    _require_policies("--tl-models", tl_models, (maneuver,), "tl")
+    result = bench(project, maneuver, tl_models, references, timesteps, paper_size_base, only)
+    if as_json:
+        _print_json(result)
+        return
+    tl = result["tl_alone"]
+    typer.echo(f"{maneuver} on {result['aircraft']} (deviation {result['deviation']:.3f}, C_RL {result['c_rl']:.3g}); "
+               f"TL alone: PQR-MSE {tl['pqr_mse']:.3e}, {'completed' if tl['completed'] else 'not completed'}")
+    typer.echo(f"{'lever':<46} {'steps/s':>8} {'x':>5} {'kept':>6} {'PQR-MSE':>9} completed")
+    for r in result["rows"]:
+        typer.echo(f"{r['lever']:<46} {r['steps_per_s']:>8.0f} {r['speedup_vs_single_env']:>5.1f} "
+                   f"{r['kept_actor_of_step']:>6} {r['pqr_mse']:>9.3e} {'yes' if r['completed'] else 'no'}")
+    typer.echo(f"peak RSS {result['peak_rss_mb']:.0f} MB")
+
+
 @bench_app.command("sweep")
 @_friendly_errors
 def bench_sweep_command(
@@ -722,6 +761,43 @@ def adapt_command(
         cells = ", ".join(f"{name} {rows[name]['pqr_mse']:.4f}{'' if rows[name]['completed'] else ' (not completed)'}"
                           for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"))
         typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+
+
+@app.command("change-sweep")
+@_friendly_errors
+def change_sweep_command(
+    params: ParamsOption = Path("params.yaml"),
+    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
+    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    sizes: Annotated[str, typer.Option(
+        "--sizes", help="Comma-separated sizes of the change (0: the target, 1: adapt.aircraft).")]
+    = "0,0.25,0.5,0.75,1,1.25,1.5",
+    as_json: JsonOption = False,
+) -> None:
+    """TL flown on the aircraft along the design change from the target to the updated target: where it stops
+    completing each maneuver, with the measured deviation of the dynamics."""
+    from pilotcore.stages.adapt import tl_change_sweep
+    from pilotcore.stages.project import load_params
+
+    try:
+        steps = tuple(float(x) for x in sizes.split(","))
+    except ValueError as exc:
+        raise PilotcoreError(f"--sizes: expected comma-separated numbers, got {sizes!r}") from exc
+    if any(not 0.0 <= x <= 2.0 for x in steps):
+        raise PilotcoreError(f"--sizes: every size must be in [0, 2], got {sizes!r}")
+    project = load_params(params)
+    _require_policies("--tl-models", tl_models, project.sweep.maneuvers, "tl")
+    table = tl_change_sweep(project, tl_models, references, steps)
+    if as_json:
+        _print_json(table)
+        return
+    typer.echo(f"{'maneuver':>10} {'change':>6} {'deviation':>9} {'TL PQR-MSE':>10} completed")
+    for maneuver, rows in table.items():
+        for row in rows:
+            tl = row["tl"]
+            why = tl["terminated_reason"] or "; ".join(tl["completion_reasons"])
+            typer.echo(f"{maneuver:>10} {'x' + format(row['size'], 'g'):>6} {row['deviation']:>9.3f} "
+                       f"{tl['pqr_mse']:>10.3e} {'yes' if tl['completed'] else 'no: ' + why}")
 
 
 @app.command("serve")

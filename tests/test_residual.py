@@ -15,12 +15,13 @@ from conftest import kill_at_hold
 from gymnasium.utils.env_checker import check_env
 
 from pilotcore.aircraft.factory import make_aircraft
+from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
 from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.rollout import evaluate_points
-from pilotcore.learn import env, residual, transfer
+from pilotcore.learn import env, residual, transfer, vecenv
 from pilotcore.learn.bc import TorchPolicy, normaliser
 from pilotcore.learn.load import load_policy
 from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, save_model
@@ -29,6 +30,9 @@ from pilotcore.maneuvers.reference import write_references
 from pilotcore.stages import adapt
 from pilotcore.stages.project import load_params
 
+HEAVIER = TargetParams(model="f16", empty_weight_lbf=21526.0, ixx_slugft2=11395.2, iyy_slugft2=66976.8,
+                       izz_slugft2=75720.0, ixz_slugft2=-1178.4)
+"""The f16 heavier by 20 % of its gross weight, inertias scaled alike (the paper's kind of change)."""
 TINY = PolicyArchitecture(window=20, encoder_hidden=16, encoder_layers=1, decoder_hidden=8, head_hidden=(16,))
 
 
@@ -54,9 +58,10 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
     return project, out, refs, model, reference
 
 
-def _env(project, model, reference, c_rl: float = 0.1, aircraft: str = "target"):  # type: ignore[no-untyped-def]
+def _env(project, model, reference, c_rl: float = 0.1, aircraft: str = "target",  # type: ignore[no-untyped-def]
+         integral: float = 0.0):
     return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project.fleet), reference, [(750.0, 15000.0)],
-                                   TorchPolicy(model), env.EnvConfig(c_rl=c_rl))
+                                   TorchPolicy(model), env.EnvConfig(c_rl=c_rl, integral_scale_rad=integral))
 
 
 @pytest.mark.integration
@@ -143,6 +148,71 @@ def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(s
     assert not same(start, snapshot(held.actor))
 
 
+def _vec(project, model, reference, n: int, sync: int = 0, c_rl: float = 0.1):  # type: ignore[no-untyped-def]
+    return vecenv.ManeuverTrackingVecEnv(lambda: make_aircraft("target", project.fleet), reference,
+                                         [(750.0, 15000.0)], TorchPolicy(model), env.EnvConfig(c_rl=c_rl), n, 0, sync)
+
+
+@pytest.mark.integration
+def test_vec_env_rows_fly_exactly_what_the_gym_env_flies_and_restart_on_their_own(setup) -> None:  # type: ignore[no-untyped-def]
+    """The batched environment against the plain one: a row given the plain environment's actions sees the
+    same observations and rewards (to float32 rounding: the base policy runs as a batch of 3 instead of 1),
+    while the rows beside it depart and restart alone."""
+    project, _, _, model, reference = setup
+    actions = np.random.default_rng(2).uniform(-0.05, 0.05, (120, 4)).astype(np.float32)
+    plain = _env(project, model, reference, c_rl=1.0)
+    obs, _ = plain.reset(seed=0)
+    batched = _vec(project, model, reference, 3, c_rl=1.0)
+    first = batched.reset()
+    assert np.allclose(first[0], obs, atol=1e-6) and np.array_equal(first[0], first[1])
+    hard = np.array([0.0, -1.0, 1.0, 1.0], np.float32)  # rows 1 and 2 pull hard: they depart early
+    restarted = False
+    for action in actions:
+        obs, reward, terminated, truncated, _ = plain.step(action)
+        batch_obs, rewards, dones, infos = batched.step(np.stack([action, hard, hard]))
+        assert rewards[0] == pytest.approx(reward, abs=1e-6)
+        if terminated or truncated:
+            assert dones[0] and np.allclose(infos[0]["terminal_observation"], obs, atol=1e-5)
+            break
+        assert not dones[0] and np.allclose(batch_obs[0], obs, atol=1e-5)
+        if dones[1]:
+            restarted = True
+            assert "terminal_observation" in infos[1] and not infos[1]["TimeLimit.truncated"]
+            assert batched.k[1] == 0 and np.array_equal(batch_obs[1], first[1])  # a fresh episode at the trim
+    assert restarted, "the hard-pulling rows never ended an episode"
+
+
+@pytest.mark.integration
+def test_vec_env_restarts_every_copy_together_every_sync_steps_as_truncated(setup) -> None:  # type: ignore[no-untyped-def]
+    project, _, _, model, reference = setup
+    batched = _vec(project, model, reference, 2, sync=5)
+    first = batched.reset()
+    for step in range(1, 6):
+        obs, _, dones, infos = batched.step(np.zeros((2, 4), np.float32))
+        assert dones.all() == (step == 5)
+    assert all(info["TimeLimit.truncated"] for info in infos)
+    assert np.array_equal(obs, first) and (batched.k == 0).all()
+
+
+@pytest.mark.unit
+def test_ou_noise_is_independent_per_environment_and_resets_per_row() -> None:
+    noise = residual.DecayingOUNoise(4, std=0.1, theta=0.15, dt=0.05, decay=0.0, seed=0, n_envs=3)
+    draws = noise()
+    assert draws.shape == (3, 4) and not np.allclose(draws[0], draws[1])
+    noise.reset(indices=[1])
+    assert np.all(noise.state[1] == 0.0) and np.all(noise.state[0] != 0.0)
+
+
+@pytest.mark.unit
+def test_c_rl_follows_the_papers_rule_from_the_measured_deviation() -> None:
+    config = residual.AdaptConfig(c_rl_per_deviation=0.8, c_rl_min=0.05)
+    assert residual.c_rl_for(0.0, config) == 0.05
+    assert residual.c_rl_for(0.25, config) == pytest.approx(0.2)
+    assert residual.c_rl_for(0.5, config) > residual.c_rl_for(0.25, config)  # a larger change, a larger C_RL
+    assert residual.c_rl_for(5.0, config) == 1.0
+    assert residual.c_rl_for(0.5, residual.AdaptConfig()) == residual.AdaptConfig().env.c_rl  # rule off
+
+
 @pytest.mark.unit
 def test_ou_noise_decays_per_step() -> None:
     noise = residual.DecayingOUNoise(4, std=0.1, theta=0.15, dt=0.05, decay=0.5, seed=0)
@@ -153,14 +223,17 @@ def test_ou_noise_decays_per_step() -> None:
 
 
 @pytest.mark.integration
-def test_evaluator_controller_flies_exactly_what_the_env_flies(setup) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("integral", [0.0, 0.5])
+def test_evaluator_controller_flies_exactly_what_the_env_flies(setup, integral: float) -> None:  # type: ignore[no-untyped-def]
+    """Also with the integrated errors in the observation (the evaluator integrates them as the env does)."""
     project, _, _, model, reference = setup
+    config = env.EnvConfig(c_rl=0.1, integral_scale_rad=integral)
     torch.manual_seed(5)
-    actor = residual.actor_network((32, 32))
+    actor = residual.actor_network((32, 32), config.n_observations)
     for p in actor.parameters():
         torch.nn.init.normal_(p, std=0.3)
-    config = env.EnvConfig(c_rl=0.1)
-    e = _env(project, model, reference)
+    e = _env(project, model, reference, integral=integral)
+    assert e.observation_space.shape == (env.N_OBSERVATIONS + (3 if integral else 0),)
     obs, _ = e.reset(seed=0)
     rates = []
     for _ in range(60):
@@ -182,25 +255,39 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     project, out, refs, _, reference = setup
     project = dataclasses.replace(
         project, sweep=dataclasses.replace(project.sweep, maneuvers=("split_s",)),
-        adapt=dataclasses.replace(project.adapt, timesteps=200, weight_sweep=(0.0,), threads=1, net_arch=(32, 32),
-                                  warmup_steps=50, eval_every=100))
+        adapt=dataclasses.replace(project.adapt, timesteps=200, change_sweep=(0.0, 1.0), threads=1,
+                                  net_arch=(32, 32), warmup_steps=48, eval_every=96, n_envs=4))
     metrics = adapt.run_stage(project, out / "tl", refs, tmp_path / "models", tmp_path / "adapt.json",
                               tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots", tmp_path / "ckpt")
     assert not (tmp_path / "ckpt").exists(), "training checkpoints outlived the finished stage"
     rows = metrics["split_s"]
     for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
         assert np.isfinite(rows[name]["pqr_mse"]) and rows[name]["duration_s"] > 0, name
-    assert set(rows["weight_sweep"]) == {"tl_0pct", "tl_td3_0pct"}
+    assert set(rows["change_sweep"]) == {"x0", "x1"}
+    assert rows["change_sweep"]["x0"]["deviation"] == 0.0 < rows["change_sweep"]["x1"]["deviation"]
+    assert rows["change_sweep"]["x1"]["deviation"] == pytest.approx(rows["deviation"])
+    assert rows["change_sweep"]["x1"]["tl_td3"]["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-12)
+    assert rows["change_sweep"]["x0"]["tl"]["pqr_mse"] == pytest.approx(rows["tl_nominal_target"]["pqr_mse"],
+                                                                        rel=1e-12)
+    assert 0.0 < rows["c_rl"] <= 1.0
     curve = json.loads((tmp_path / "plots" / "split_s.json").read_text())["curve"]
     assert curve and {"episode", "episode_reward", "q0"} <= set(curve[0])
     evaluations = json.loads((tmp_path / "plots" / "split_s_evaluations.json").read_text())["evaluations"]
-    assert [e["timesteps"] for e in evaluations] == [0, 100, 200, 200]  # start, every 100, end
-    best = max(evaluations, key=lambda e: e["eval_reward"])
+    assert [e["timesteps"] for e in evaluations] == [0, 96, 192, 200]  # start, every 96, end
+    assert all({"pqr_mse", "completed", "eval_reward"} <= set(e) for e in evaluations)
+    best = max(evaluations, key=lambda e: (e["completed"], -e["pqr_mse"]))
     assert rows["kept_actor_of_step"] == best["timesteps"]
+    assert evaluations[0]["pqr_mse"] == pytest.approx(rows["tl"]["pqr_mse"], rel=1e-12)  # step 0: TL alone
     scratch_card = json.loads((tmp_path / "models" / "adapt_scratch" / "split_s" / "card.json").read_text())
     scratch_best = max(scratch_card["evaluations"], key=lambda e: e["eval_reward"])
     assert rows["scratch_kept_actor_of_step"] == scratch_card["kept_actor_of_step"] == scratch_best["timesteps"]
     assert scratch_card["evaluations"] != evaluations, "the scratch card repeats the TL+TD3 run's evaluations"
+    first_return = scratch_card["evaluations"][0]["eval_reward"]
+    assert rows["td3_scratch_learned"] == (rows["scratch_kept_actor_of_step"] != 0
+                                           and scratch_best["eval_reward"] > first_return)
+    assert ("did not learn" in rows["td3_scratch_summary"]) != rows["td3_scratch_learned"]
+    report = (tmp_path / "reports" / "adapt.md").read_text()
+    assert "Measured deviation" in report and "| x1 |" in report and "Learning curve" in report
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
     controller, card = load_policy(directory, reference, project.evaluate.sample_dt_s)
@@ -238,20 +325,20 @@ import torch
 
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.stages.project import load_params
-from pilotcore.learn import env, residual
+from pilotcore.learn import residual, vecenv
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.policy import load_model
 from pilotcore.maneuvers.reference import load_reference
 
 params, base_dir, reference_file, checkpoint, out = sys.argv[1:6]
 project = load_params(Path(params))
-config = dataclasses.replace(project.adapt, timesteps=1200, warmup_steps=100, eval_every=400, critic_only_updates=200,
-                             net_arch=(32, 32), threads=1, buffer_size=5000)
+config = dataclasses.replace(project.adapt, timesteps=1200, warmup_steps=100, eval_every=200, critic_only_updates=200,
+                             net_arch=(32, 32), threads=1, buffer_size=5000, n_envs=4)
 base = TorchPolicy(load_model(Path(base_dir))[0])
 reference = load_reference(Path(reference_file))
 updated = project.fleet
-make_env = lambda: env.ManeuverTrackingEnv(lambda: make_aircraft("updated_target", updated), reference,  # noqa: E731
-                                           [(750.0, 15000.0)], base, config.env)
+make_env = lambda n, seed, sync: vecenv.ManeuverTrackingVecEnv(  # noqa: E731
+    lambda: make_aircraft("updated_target", updated), reference, [(750.0, 15000.0)], base, config.env, n, seed, sync)
 model, curves, _ = residual.train(make_env, config, "kill-test", Path(checkpoint) if checkpoint != "-" else None,
                                   key="test", checkpoint_every_s=0.0)
 torch.save(model.policy.state_dict(), out)
@@ -262,7 +349,8 @@ Path(out + ".json").write_text(json.dumps(curves))
 @pytest.mark.system
 def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setup, repo_root: Path,  # type: ignore[no-untyped-def]
                                                                             tmp_path: Path) -> None:
-    """TD3 training killed with SIGKILL part-way, run again: it resumes at the last episode boundary and ends
+    """TD3 training killed with SIGKILL part-way, run again: it resumes at the last step where its environments
+    restarted together and ends
     with the same networks (actor, critic, targets) and the same curves as a run never interrupted."""
     import subprocess
     import sys
@@ -277,7 +365,7 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
     held = kill_at_hold(command, "td3-step", 300, tmp_path / "held.json", 240)
     assert not (tmp_path / "resumed.pt").exists()
     state = torch.load(ckpt, weights_only=True)
-    # held at the first episode-boundary checkpoint past step 300: that is the state on disk
+    # held at the first common-restart checkpoint past step 300: that is the state on disk
     assert not state["finished"] and state["num_timesteps"] == held["n"] and 300 <= held["n"] < 1200
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
@@ -292,10 +380,10 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
 
 
 @pytest.mark.physics
-def test_the_default_ndi_misses_the_chandelle_on_the_updated_target_and_doubled_gains_complete_it(
+def test_the_default_ndi_misses_the_chandelle_on_the_heavier_target_and_doubled_gains_complete_it(
         repo_root: Path, tmp_path: Path) -> None:
-    """How tight the Chandelle's criterion is (README, "Residual TD3"): the NDI built on the source model tracks
-    the updated target to PQR-MSE 5e-4 and misses it (heading 160 deg, bank -22 deg at exit); with its gains
+    """How tight the Chandelle's criterion is (docs/results.md): the NDI built on the source model tracks the
+    20 % heavier target to PQR-MSE 5e-4 and misses it (heading 160 deg, bank -22 deg at exit); with its gains
     doubled it tracks to 1.4e-4 and completes. TL flies at 1.9e-2 there."""
     from pilotcore.evaluate.rollout import fly_point
     from pilotcore.maneuvers import CHANDELLE
@@ -311,7 +399,7 @@ def test_the_default_ndi_misses_the_chandelle_on_the_updated_target_and_doubled_
     for scale in (1.0, 2.0):
         ndi = dataclasses.replace(project.ndi, **{k: scale * getattr(project.ndi, k) for k in (
             "kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")})
-        runs[scale] = fly_point(make_aircraft("updated_target", project.fleet),
+        runs[scale] = fly_point(JSBSimAircraft(HEAVIER),
                                 SourceModelNDI(ndi, source_params(project)), reference, CHANDELLE,
                                 project.evaluate, (750.0, 15000.0))
     assert not runs[1.0].completed and runs[2.0].completed, {s: r.completion_reasons for s, r in runs.items()}

@@ -4,8 +4,12 @@ A batch of N independent ``FGFDMExec`` instances behind the same interface as th
 step normalised commands, observe the 18-column table. Default model ``f16`` with ``fcs/fbw-override=1``, so
 the inputs are surface commands like the source's. JSBSim's own documentation lists the properties used.
 
-Design parameters (empty weight, inertia, CG) are changed the way a designer would: the model's XML is copied
-into a cache folder with its ``mass_balance`` edited, and JSBSim loads that copy.
+Design parameters are changed without touching JSBSim's shipped files. Mass properties (empty weight, inertia,
+CG) the way a designer would: the model's XML is copied into a cache folder with its ``mass_balance`` edited,
+and JSBSim loads that copy. Control-surface authority and actuator lag in the backend, between the normalised
+command and the model's own command properties, so they apply to any model: an authority below 1 is a smaller
+surface (or gearing) — less deflection per unit command and less travel — and a lag is a slower actuator in
+series with the model's own.
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ _STATE_PROPERTIES = (
 SURFACE_LIMITS_DEG = (25.0, 21.5, 30.0)
 """Degrees that a normalised command of 1 stands for in the control columns (the f16's travel: 0.436,
 0.375 and 0.524 rad), so that source and target tables read alike."""
+_SIGNS = np.array([sign for _, sign in _COMMANDS])
 _TRIM_TABS = (("fcs/pitch-trim-cmd-norm", 1), ("fcs/roll-trim-cmd-norm", 2), ("fcs/yaw-trim-cmd-norm", 3))
 
 
@@ -72,21 +77,44 @@ class TargetParams:
     izz_slugft2: float = 0.0
     ixz_slugft2: float = 0.0
     """Inertias of the empty aircraft as in the model's XML (0 keeps the model's; ixz keeps its sign)."""
+    cg_aft_in: float = 0.0
+    """The empty aircraft's CG moved aft by this many inches (negative: forward) from the model's."""
+    elevator_authority: float = 1.0
+    aileron_authority: float = 1.0
+    rudder_authority: float = 1.0
+    """Fraction of the model's surface deflection per unit normalised command (1 keeps the model's): the
+    model is commanded ``authority x command``, so both the gain and the travel shrink."""
+    actuator_lag_s: float = 0.0
+    """Time constant of a first-order lag on the three surface commands, in series with the model's own
+    actuators (0: none)."""
 
     def validate(self, where: str) -> None:
-        for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2"):
+        for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2", "actuator_lag_s"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"{where}.{name}: must be > 0 (or 0 to keep the model's), got {getattr(self, name)}")
+        for name in ("elevator_authority", "aileron_authority", "rudder_authority"):
+            if not 0.1 <= getattr(self, name) <= 2.0:
+                raise ConfigError(f"{where}.{name}: must be in [0.1, 2] (1 keeps the model's), got "
+                                  f"{getattr(self, name)}")
+        if abs(self.cg_aft_in) > 24.0:
+            raise ConfigError(f"{where}.cg_aft_in: must be within +-24 in of the model's CG, got {self.cg_aft_in}")
         if not (jsbsim_root() / "aircraft" / self.model / f"{self.model}.xml").exists():
             raise ConfigError(f"{where}.model: no JSBSim model '{self.model}' in the installed jsbsim")
 
     @property
     def changes_mass(self) -> bool:
         return any(getattr(self, n) != 0.0 for n in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2",
-                                                      "izz_slugft2", "ixz_slugft2"))
+                                                      "izz_slugft2", "ixz_slugft2", "cg_aft_in"))
+
+    @property
+    def authority(self) -> FloatArray:
+        """Per command (throttle, elevator, aileron, rudder): the factor from our command to the model's."""
+        return np.array([1.0, self.elevator_authority, self.aileron_authority, self.rudder_authority])
 
     def content_hash(self) -> str:
-        payload = json.dumps(self.__dict__, sort_keys=True)
+        """Of the parameters that shape the edited XML copy (the backend-side ones leave it alone)."""
+        backend = ("elevator_authority", "aileron_authority", "rudder_authority", "actuator_lag_s")
+        payload = json.dumps({k: v for k, v in self.__dict__.items() if k not in backend}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     @classmethod
@@ -124,6 +152,12 @@ def _modified_aircraft_path(params: TargetParams) -> Path:
         node = mass.find(tag)
         if value != 0.0 and node is not None:
             node.text = f" {value!r} "
+    if params.cg_aft_in != 0.0:
+        cg = mass.find("location[@name='CG']")
+        x = cg.find("x") if cg is not None and cg.get("unit", "IN") == "IN" else None
+        if x is None or not x.text:
+            raise ConfigError(f"jsbsim model {params.model}: no CG location in inches to move")
+        x.text = f" {float(x.text) + params.cg_aft_in!r} "  # JSBSim's structural x axis points aft
     tree.write(staging / "aircraft" / params.model / f"{params.model}.xml")
     try:
         os.replace(staging, target)  # atomic: another process may have won the race, which is fine
@@ -194,9 +228,13 @@ class JSBSimAircraft:
         self.t_s = 0.0
         self._fdms: list[Any] = []
         self._commands = np.zeros((0, 4))
+        self._model_commands = np.zeros((0, 4))
+        """What the model is commanded now (our sign convention): authority x our command, lagged."""
         self._writes: list[list[Any]] = []
         self._reads: list[list[Any]] = []
         self._psi = np.zeros(0)
+        self._started_s = np.zeros(0)
+        """Batch time at which each instance was last trimmed (its time column counts from there)."""
 
     @property
     def n(self) -> int:
@@ -205,18 +243,34 @@ class JSBSimAircraft:
     def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> FloatArray:
         """Build and trim one instance per point (wings level); returns the first observation."""
         vt, h = np.broadcast_arrays(np.atleast_1d(np.asarray(vt_fps, float)), np.atleast_1d(np.asarray(h_ft, float)))
-        self._fdms = [new_fdm(self.params, float(v), float(a)) for v, a in zip(vt, h, strict=True)]
-        for fdm in self._fdms:
-            fdm.set_dt(self.dt_s)
-        manager = [fdm.get_property_manager() for fdm in self._fdms]
-        self._writes = [[pm.get_node(prop) for prop, _ in _COMMANDS] for pm in manager]
-        self._reads = [[pm.get_node(prop) for _, prop in _STATE_PROPERTIES] for pm in manager]
-        signs = np.array([sign for _, sign in _COMMANDS])
-        self._commands = np.array([[node.get_double_value() for node in w] for w in self._writes]) * signs
-        self.t_s = 0.0
-        self._psi = np.array([reads[5].get_double_value() for reads in self._reads])
-        self._psi = (self._psi + np.pi) % (2.0 * np.pi) - np.pi
+        self._fdms = [None] * len(vt)
+        self._writes, self._reads = [[]] * len(vt), [[]] * len(vt)
+        self._model_commands, self._psi = np.zeros((len(vt), 4)), np.zeros(len(vt))
+        self.t_s, self._started_s = 0.0, np.zeros(len(vt))
+        self._build(range(len(vt)), vt, h)
+        self._commands = self._model_commands / self.params.authority
         return self.observation()
+
+    def reset_instances(self, rows: npt.ArrayLike, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> None:
+        """Build and trim the instances ``rows`` afresh at the points given (the others fly on); their time
+        column starts again at 0 and their held command is the new trim's."""
+        index = np.atleast_1d(np.asarray(rows, dtype=int))
+        vt, h = np.broadcast_arrays(np.atleast_1d(np.asarray(vt_fps, float)), np.atleast_1d(np.asarray(h_ft, float)))
+        self._build(index, np.broadcast_to(vt, index.shape), np.broadcast_to(h, index.shape))
+        self._started_s[index] = self.t_s
+        self._commands[index] = self._model_commands[index] / self.params.authority
+
+    def _build(self, rows: Any, vt: FloatArray, h: FloatArray) -> None:
+        for i, v, a in zip(rows, vt, h, strict=True):
+            fdm = new_fdm(self.params, float(v), float(a))
+            fdm.set_dt(self.dt_s)
+            manager = fdm.get_property_manager()
+            self._fdms[i] = fdm
+            self._writes[i] = [manager.get_node(prop) for prop, _ in _COMMANDS]
+            self._reads[i] = [manager.get_node(prop) for _, prop in _STATE_PROPERTIES]
+            self._model_commands[i] = np.array([node.get_double_value() for node in self._writes[i]]) * _SIGNS
+            psi = self._reads[i][5].get_double_value()
+            self._psi[i] = (psi + np.pi) % (2.0 * np.pi) - np.pi
 
     @property
     def trim_commands(self) -> FloatArray:
@@ -231,17 +285,35 @@ class JSBSimAircraft:
         if commands.shape != (self.n, 4):
             raise ValueError(f"commands must have shape {(self.n, 4)}, got {commands.shape}")
         self.hold(commands)
-        clipped = np.clip(commands, [0.0, -1.0, -1.0, -1.0], 1.0)
-        for fdm, writes, row in zip(self._fdms, self._writes, clipped, strict=True):
-            for node, (_, sign), value in zip(writes, _COMMANDS, row, strict=True):
-                node.set_double_value(float(value) * sign)
-            for _ in range(n_steps):
-                fdm.run()
+        wanted = np.clip(commands, [0.0, -1.0, -1.0, -1.0], 1.0) * self.params.authority * _SIGNS
+        if self.params.actuator_lag_s > 0.0:
+            self._step_lagged(wanted, n_steps)
+        else:
+            for fdm, writes, row in zip(self._fdms, self._writes, wanted, strict=True):
+                for node, value in zip(writes, row, strict=True):
+                    node.set_double_value(float(value))
+                for _ in range(n_steps):
+                    fdm.run()
+            self._model_commands = wanted * _SIGNS
         self.t_s += self.dt_s * n_steps
+
+    def _step_lagged(self, wanted: FloatArray, n_steps: int) -> None:
+        """Each JSBSim step moves the surface commands by the exact discrete first-order lag towards
+        ``wanted`` (the throttle goes straight through)."""
+        gain = 1.0 - np.exp(-self.dt_s / self.params.actuator_lag_s)
+        lagged = self._model_commands * _SIGNS
+        for _ in range(n_steps):
+            lagged[:, 0] = wanted[:, 0]
+            lagged[:, 1:] += gain * (wanted[:, 1:] - lagged[:, 1:])
+            for fdm, writes, row in zip(self._fdms, self._writes, lagged, strict=True):
+                for node, value in zip(writes, row, strict=True):
+                    node.set_double_value(float(value))
+                fdm.run()
+        self._model_commands = lagged * _SIGNS
 
     def observation(self) -> FloatArray:
         obs = np.empty((self.n, N_OBSERVATION_COLUMNS))
-        obs[:, ObsIndex.T_S] = self.t_s
+        obs[:, ObsIndex.T_S] = self.t_s - self._started_s
         for i, reads in enumerate(self._reads):
             for (column, _), node in zip(_STATE_PROPERTIES, reads, strict=True):
                 obs[i, column] = node.get_double_value()

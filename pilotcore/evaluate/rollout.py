@@ -175,6 +175,13 @@ class WindowPolicyController:
         self.held = aircraft.trim_commands
         self.step = 0
 
+    def reset_rows(self, aircraft: Aircraft, rows: Any) -> None:
+        """Start the given rows afresh (after the aircraft reset those instances), the others flying on; the
+        policy's timing stays the batch's, so call this between two of its periods."""
+        first = aircraft.observation()[rows]
+        self.history[rows] = first[:, None, :]
+        self.held[rows] = aircraft.trim_commands[rows]
+
     def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
                  throttle_ref: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
         every = max(1, round(self.period_s / dt_s))

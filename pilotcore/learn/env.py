@@ -47,18 +47,57 @@ class EnvConfig:
     """Terminated when any of |dP|, |dQ|, |dR| exceeds this."""
     period_s: float = 0.05
     """The agent (and the base policy) act every ``period_s``; the command is held in between."""
+    integral_scale_rad: float = 0.0
+    """0: the paper's observation. Above 0, the observation also holds the P, Q, R errors integrated over the
+    episode (rad: how far the attitude has drifted from the reference's), divided by this and clipped."""
+
+    @property
+    def n_observations(self) -> int:
+        """The length of the observation vector under these settings."""
+        return N_OBSERVATIONS + (3 if self.integral_scale_rad > 0.0 else 0)
 
 
 def observation_vector(obs: FloatArray, omega_ref: FloatArray, base_command: FloatArray,
-                       progress: float) -> npt.NDArray[np.float32]:
-    """The agent's (N_OBSERVATIONS,) input in [-1, 1]: scaled states, reference rates, rate errors, the base
-    policy's command, and the fraction of the reference flown (what the residual needs to correct the base)."""
+                       progress: float, integral: FloatArray | None = None) -> npt.NDArray[np.float32]:
+    """The agent's input in [-1, 1]: scaled states, reference rates, rate errors, the base policy's command,
+    and the fraction of the reference flown (what the residual needs to correct the base); then, when given,
+    ``integral`` (the integrated rate errors already divided by their scale)."""
     states = [2.0 * (obs[c] - lo) / (hi - lo) - 1.0 for c, lo, hi in STATE_LIMITS]
     rates = obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]]
-    vector = np.concatenate([states, omega_ref / RATE_LIMITS, (omega_ref - rates) / RATE_LIMITS,
-                             _command_scaled(base_command),
-                             [2.0 * progress - 1.0]])
+    parts = [states, omega_ref / RATE_LIMITS, (omega_ref - rates) / RATE_LIMITS, _command_scaled(base_command),
+             [2.0 * progress - 1.0]]
+    vector = np.concatenate(parts if integral is None else [*parts, integral])
     return np.asarray(np.clip(vector, -1.0, 1.0), dtype=np.float32)
+
+
+class ErrorIntegral:
+    """The P, Q, R errors (reference minus aircraft) integrated at the agent's period, per aircraft, scaled by
+    ``EnvConfig.integral_scale_rad``; :meth:`scaled` is None when the setting is off."""
+
+    def __init__(self, config: EnvConfig, n: int) -> None:
+        self.scale, self.value = config.integral_scale_rad, np.zeros((n, 3))
+
+    def reset(self, rows: Any = slice(None)) -> None:
+        self.value[rows] = 0.0
+
+    def add(self, omega_ref: FloatArray, obs: FloatArray, dt_s: float) -> None:
+        """Add one period's errors; ``omega_ref`` (n, 3), ``obs`` (n, 18) at the end of the period."""
+        if self.scale > 0.0:
+            self.value += (omega_ref - obs[:, [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]]) * dt_s
+
+    def scaled(self, row: int) -> FloatArray | None:
+        return self.value[row] / self.scale if self.scale > 0.0 else None
+
+
+def end_reason(obs: FloatArray, errors: FloatArray, limit_rps: float) -> str:
+    """Why an episode ends after a step ("" when it goes on): a departure, non-finite rates, or a P/Q/R error
+    (``errors``: absolute P, Q, R errors in rad/s) above ``limit_rps``."""
+    reason = departure_reason(obs)
+    if not reason and not np.all(np.isfinite(errors)):
+        reason = "non-finite P/Q/R"
+    if not reason and errors.max() > limit_rps:
+        reason = f"P/Q/R deviation {errors.max():.2f} rad/s > {limit_rps:g}"
+    return reason
 
 
 def _command_scaled(command: FloatArray) -> FloatArray:
@@ -84,10 +123,11 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
 
     ## Observation Space
 
-    ``Box(-1, 1, (23,), float32)``: ten aircraft states (vt, alpha, beta, phi, theta, p, q, r, h, nz) mapped
+    ``Box(-1, 1, (21,), float32)``: ten aircraft states (vt, alpha, beta, phi, theta, p, q, r, h, nz) mapped
     linearly from :data:`STATE_LIMITS` onto (-1, 1); the reference P, Q, R and the errors P_ref - P, ... divided
     by (4, 2, 1) rad/s; the base policy's command (throttle mapped onto [-1, 1]); the fraction of the reference
-    flown, mapped onto [-1, 1]. Everything is clipped to [-1, 1].
+    flown, mapped onto [-1, 1]. With ``integral_scale_rad`` > 0, three more: the errors P_ref - P, ... integrated
+    over the episode, divided by it (``(24,)``). Everything is clipped to [-1, 1].
 
     ## Rewards
 
@@ -130,7 +170,8 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         self.trims = [(float(v), float(h)) for v, h in trims]
         self.base = WindowPolicyController(base_policy, self.config.period_s) if base_policy is not None else None
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self.observation_space = spaces.Box(-1.0, 1.0, (N_OBSERVATIONS,), np.float32)
+        self.observation_space = spaces.Box(-1.0, 1.0, (self.config.n_observations,), np.float32)
+        self.integral = ErrorIntegral(self.config, 1)
         self.k = 0
         self.base_command = np.zeros(4)
         self.trim = self.trims[0]
@@ -147,7 +188,8 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
 
     def _observe(self) -> npt.NDArray[np.float32]:
         obs = self.aircraft.observation()[0]
-        return observation_vector(obs, self._row()[1:4], self.base_command, self.k / max(1, self.n_steps))
+        return observation_vector(obs, self._row()[1:4], self.base_command, self.k / max(1, self.n_steps),
+                                  self.integral.scaled(0))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
@@ -159,6 +201,7 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         if self.base is not None:
             self.base.reset(self.aircraft)
         self.k = 0
+        self.integral.reset()
         self.base_command = self._base_command()
         return self._observe(), {"trim": self.trim}
 
@@ -169,12 +212,9 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         self.k += 1
         obs = self.aircraft.observation()[0]
         ref = self._row()
+        self.integral.add(ref[None, 1:4], obs[None], self.dt)
         errors = np.abs(obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - ref[1:4])
-        reason = departure_reason(obs)
-        if not reason and not np.all(np.isfinite(errors)):
-            reason = "non-finite P/Q/R"
-        if not reason and errors.max() > self.config.pqr_deviation_limit_rps:
-            reason = f"P/Q/R deviation {errors.max():.2f} rad/s > {self.config.pqr_deviation_limit_rps:g}"
+        reason = end_reason(obs, errors, self.config.pqr_deviation_limit_rps)
         terminated = bool(reason)
         truncated = not terminated and self.k >= self.n_steps
         reward = float(self.dt - self.dt * np.sum(np.minimum(np.nan_to_num(errors, nan=REWARD_ERROR_CAP_RPS),
@@ -184,7 +224,7 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
                 "t_s": float(obs[ObsIndex.T_S])}
         if not (terminated or truncated):
             self.base_command = self._base_command()
-        return self._observe() if np.all(np.isfinite(obs)) else np.zeros(N_OBSERVATIONS, np.float32), \
+        return self._observe() if np.all(np.isfinite(obs)) else np.zeros(self.config.n_observations, np.float32), \
             reward, terminated, truncated, info
 
 

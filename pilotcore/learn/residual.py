@@ -20,6 +20,7 @@ import json
 import random
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,19 +30,29 @@ import numpy.typing as npt
 import torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
+from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 from torch.nn import functional
 
 from pilotcore import hold
+from pilotcore.aircraft.change import Probe, dynamics_deviation
 from pilotcore.closure import code_hash
 from pilotcore.data.io import atomic_path
 from pilotcore.errors import ConfigError, PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.cores import torch_threads
-from pilotcore.learn.env import COMMAND_HIGH, COMMAND_LOW, N_OBSERVATIONS, EnvConfig, observation_vector
+from pilotcore.learn.env import (
+    COMMAND_HIGH,
+    COMMAND_LOW,
+    N_OBSERVATIONS,
+    EnvConfig,
+    ErrorIntegral,
+    observation_vector,
+)
 from pilotcore.learn.policy import load_verified_state
 
 FloatArray = npt.NDArray[np.float64]
@@ -55,7 +66,12 @@ class AdaptConfig:
     aircraft: str = "updated_target"
     env: EnvConfig = field(default_factory=EnvConfig)
     timesteps: int = 10000
-    """Environment steps per maneuver (the agent acts every 0.05 s)."""
+    """Environment steps per maneuver (the agent acts every 0.05 s), summed over the ``n_envs`` copies."""
+    n_envs: int = 1
+    """Copies of the environment stepped together in one process (one batched aircraft, one batched base-policy
+    call): every step of the batch adds ``n_envs`` transitions."""
+    updates_per_step: float = 1.0
+    """Gradient steps per environment step (the batch takes ``round(updates_per_step * n_envs)``, at least 1)."""
     eval_every: int = 2000
     """Every this many steps one deterministic episode is flown on a separate copy of the environment; the
     residual handed on is the best of these (the zero residual, i.e. the base policy alone, included)."""
@@ -79,46 +95,90 @@ class AdaptConfig:
     noise_theta: float = 0.15
     net_arch: tuple[int, ...] = (256, 256)
     buffer_size: int = 200000
+    layer_norm_critic: bool = False
+    """A LayerNorm after each hidden layer of both critics (the paper's critic has none)."""
+    residual_penalty: float = 0.0
+    """Weight of the mean squared residual action in the actor's loss (0: the paper's -Q alone): the residual
+    moves from zero only where the critic's gain outweighs it."""
+    c_rl_per_deviation: float = 0.0
+    """The paper's rule for C_RL, a larger change gets a larger C_RL: ``C_RL = clip(c_rl_per_deviation x D,
+    c_rl_min, 1)`` with D the measured deviation of the updated target's dynamics from the target's
+    (:func:`pilotcore.aircraft.change.dynamics_deviation`). 0: ``env.c_rl`` as given."""
+    c_rl_min: float = 0.05
     scratch_c_rl: float = 1.0
     """TD3 from scratch (the baseline without a base policy) needs the full authority."""
-    weight_sweep: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4)
+    change_sweep: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    """Sizes of the design change (0: the target, 1: the updated target) TL and TL + TD3 are flown at."""
     seed: int = 0
     threads: int = 2
+
+    @property
+    def gradient_steps(self) -> int:
+        """Gradient steps per step of the batch of environments."""
+        return max(1, round(self.updates_per_step * self.n_envs))
+
+    @property
+    def sync_every(self) -> int:
+        """Steps of the batch between two common restarts of all copies (0: one copy, it never needs one)."""
+        return self.eval_every // self.n_envs if self.n_envs > 1 else 0
 
     def validate(self, where: str) -> None:
         if self.warmup_steps < 0:
             raise ConfigError(f"{where}.warmup_steps: must be >= 0, got {self.warmup_steps}")
-        if self.aircraft not in ("target", "updated_target", "source"):
-            raise ConfigError(f"{where}.aircraft: expected target, updated_target or source, got {self.aircraft!r}")
+        if self.aircraft not in ("target", "updated_target"):
+            raise ConfigError(f"{where}.aircraft: expected target or updated_target (a JSBSim target), got "
+                              f"{self.aircraft!r}")
         if not 0.0 < self.env.c_rl <= 1.0:
             raise ConfigError(f"{where}.env.c_rl: must be in (0, 1], got {self.env.c_rl!r}")
+        if self.c_rl_per_deviation < 0.0 or not 0.0 < self.c_rl_min <= 1.0:
+            raise ConfigError(f"{where}: c_rl_per_deviation must be >= 0 and c_rl_min in (0, 1], got "
+                              f"{self.c_rl_per_deviation}, {self.c_rl_min}")
+        if any(not 0.0 <= size <= 2.0 for size in self.change_sweep):
+            raise ConfigError(f"{where}.change_sweep: sizes must be in [0, 2], got {list(self.change_sweep)}")
         for name in ("timesteps", "batch_size", "policy_delay", "target_update_interval", "buffer_size", "threads",
-                     "eval_every"):
+                     "eval_every", "n_envs"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{where}.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.eval_every % self.n_envs:
+            raise ConfigError(f"{where}.eval_every: must be a multiple of n_envs ({self.n_envs}), got "
+                              f"{self.eval_every}")
+        if not 0.0 < self.updates_per_step <= 16.0:
+            raise ConfigError(f"{where}.updates_per_step: must be in (0, 16], got {self.updates_per_step}")
         if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"{where}: gamma must be in (0, 1) and tau in (0, 1], got {self.gamma}, {self.tau}")
 
 
-class DecayingOUNoise(ActionNoise):
-    """Ornstein-Uhlenbeck exploration, mean 0; its standard deviation decays by ``decay`` per step."""
+class DecayingOUNoise(VectorizedActionNoise):
+    """Ornstein-Uhlenbeck exploration, mean 0, one independent process per environment copy (``n_envs``
+    rows, from one generator); its standard deviation decays by ``decay`` per environment step.
 
-    def __init__(self, size: int, std: float, theta: float, dt: float, decay: float, seed: int) -> None:
-        super().__init__()
+    A ``VectorizedActionNoise`` only so that SB3 takes it as it is (SB3 would otherwise copy one process per
+    copy, generator included: every copy would explore alike)."""
+
+    def __init__(self, size: int, std: float, theta: float, dt: float, decay: float, seed: int,
+                 n_envs: int = 1) -> None:
+        ActionNoise.__init__(self)
         self.size, self.std, self.theta, self.dt, self.decay = size, std, theta, dt, decay
+        self.n_envs = n_envs
         self.rng = np.random.default_rng(seed)
-        self.state = np.zeros(size)
+        self.state = np.zeros((n_envs, size)) if n_envs > 1 else np.zeros(size)
         self.steps = 0
 
     def __call__(self) -> npt.NDArray[np.float64]:
-        sigma = self.std * (1.0 - self.decay) ** self.steps
+        sigma = self.std * (1.0 - self.decay) ** (self.steps * self.n_envs)
         self.state = (self.state - self.theta * self.state * self.dt
-                      + sigma * np.sqrt(self.dt) * self.rng.standard_normal(self.size))
+                      + sigma * np.sqrt(self.dt) * self.rng.standard_normal(self.state.shape))
         self.steps += 1
         return self.state.copy()
 
-    def reset(self) -> None:
-        self.state = np.zeros(self.size)
+    def reset(self, indices: Any = None) -> None:
+        if indices is None or self.n_envs == 1:
+            self.state = np.zeros_like(self.state)
+        else:
+            self.state[indices] = 0.0
+
+    def __repr__(self) -> str:
+        return f"DecayingOUNoise(std={self.std}, theta={self.theta}, decay={self.decay}, n_envs={self.n_envs})"
 
 
 class ResidualTD3(TD3):
@@ -127,8 +187,9 @@ class ResidualTD3(TD3):
     SB3's uniformly random actions (a random residual would fly the base policy off the maneuver)."""
 
     def __init__(self, *args: Any, target_update_interval: int = 4, critic_only_updates: int = 0,
-                 **kwargs: Any) -> None:
+                 residual_penalty: float = 0.0, **kwargs: Any) -> None:
         self.target_update_interval, self.critic_only_updates = target_update_interval, critic_only_updates
+        self.residual_penalty = residual_penalty
         super().__init__(*args, **kwargs)
 
     def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
@@ -156,9 +217,11 @@ class ResidualTD3(TD3):
             self.critic.optimizer.step()
             critic_losses.append(float(critic_loss.detach()))
             if self._n_updates > self.critic_only_updates and self._n_updates % self.policy_delay == 0:
-                actor_loss = -self.critic.q1_forward(batch.observations, self.actor(batch.observations)).mean()
+                action = self.actor(batch.observations)
+                actor_loss = (-self.critic.q1_forward(batch.observations, action).mean()
+                              + self.residual_penalty * action.pow(2).mean())
                 self.actor.optimizer.zero_grad()
-                actor_loss.backward()  # type: ignore[no-untyped-call]
+                actor_loss.backward()
                 self.actor.optimizer.step()
                 actor_losses.append(float(actor_loss.detach()))
             if self._n_updates % self.target_update_interval == 0:
@@ -172,6 +235,25 @@ class ResidualTD3(TD3):
         self.logger.record("train/critic_loss", float(np.mean(critic_losses)))
 
 
+class LayerNormTD3Policy(TD3Policy):
+    """SB3's TD3 policy whose critics have a LayerNorm after each hidden layer."""
+
+    def make_critic(self, features_extractor: Any = None) -> ContinuousCritic:
+        critic = super().make_critic(features_extractor)
+        for index, net in enumerate(critic.q_networks):
+            modules = list(net.children())
+            last = [m for m in modules if isinstance(m, nn.Linear)][-1]
+            layers: list[nn.Module] = []
+            for module in modules:
+                layers.append(module)
+                if isinstance(module, nn.Linear) and module is not last:
+                    layers.append(nn.LayerNorm(module.out_features))
+            normed = nn.Sequential(*layers).to(self.device)
+            critic.add_module(f"qf{index}", normed)
+            critic.q_networks[index] = normed
+        return critic
+
+
 def zero_last_layer(model: TD3) -> None:
     """The actor's output layer (and its target's) at exactly zero: tanh(0) = 0, the residual starts at 0."""
     last = [m for m in model.actor.mu if isinstance(m, nn.Linear)][-1]
@@ -182,29 +264,36 @@ def zero_last_layer(model: TD3) -> None:
 
 
 class CurveCallback(BaseCallback):
-    """Per episode: return, length, and Q0 = Q1(s0, actor(s0)) at the episode's first observation; every
-    ``eval_every`` steps a deterministic episode on ``eval_env``, keeping the best actor (restored at the end)."""
+    """Per episode of every environment copy: return, length, and Q0 = Q1(s0, actor(s0)) at the episode's first
+    observation. Every ``eval_every`` steps one deterministic episode on ``eval_env`` (and ``score(actor)``
+    when given: the evaluator's PQR-MSE and completion of TL + this residual); the best actor is kept and
+    restored at the end — the first that completes the maneuver with the lowest PQR-MSE when scored, else the
+    highest evaluation return."""
 
-    def __init__(self, label: str, total: int, eval_env: Any = None, eval_every: int = 0) -> None:
+    def __init__(self, label: str, total: int, eval_env: Any = None, eval_every: int = 0,
+                 score: Callable[[nn.Module], dict[str, Any]] | None = None) -> None:
         super().__init__()
-        self.label, self.total, self.eval_env, self.eval_every = label, total, eval_env, eval_every
+        self.label, self.total, self.eval_env, self.eval_every, self.score = label, total, eval_env, eval_every, score
         self.rows: list[dict[str, float]] = []
-        self.evaluations: list[dict[str, float]] = []
+        self.evaluations: list[dict[str, Any]] = []
         self.start = time.perf_counter()
         self._first_obs: Any = None
-        self._return = 0.0
-        self._length = 0
-        self._best: tuple[float, Any] | None = None
+        self._returns = np.zeros(0)
+        self._lengths = np.zeros(0, dtype=int)
+        self._best: tuple[tuple[float, ...], Any] | None = None
+        self._next_eval = eval_every
         self.on_boundary: Any = None
-        """Called at the first step boundary after an episode ended (a clean point to checkpoint)."""
+        """Called at the first step boundary after every copy's episode ended together (a clean point to
+        checkpoint: the environments' state is a function of the step count and their generator)."""
         self.every_s = 0.0
         self._at_boundary, self._saved_at, self.resumed = False, time.perf_counter(), False
 
     def state(self) -> dict[str, Any]:
-        return {"rows": self.rows, "evaluations": self.evaluations, "best": self._best}
+        return {"rows": self.rows, "evaluations": self.evaluations, "best": self._best, "next_eval": self._next_eval}
 
     def restore(self, state: dict[str, Any], seconds: float) -> None:
         self.rows, self.evaluations, self._best = state["rows"], state["evaluations"], state["best"]
+        self._next_eval = state["next_eval"]
         self.start, self.resumed = time.perf_counter() - seconds, True
 
     def _on_rollout_start(self) -> None:
@@ -213,91 +302,119 @@ class CurveCallback(BaseCallback):
             self._saved_at = time.perf_counter()
         self._at_boundary = False
 
+    def _rank(self, evaluation: dict[str, Any]) -> tuple[float, ...]:
+        return rank_of(self.score is not None)(evaluation)
+
     def _evaluate(self) -> None:
         if self.eval_env is None:
             return
-        obs, _ = self.eval_env.reset(seed=0)
+        obs = self.eval_env.reset()
         total, done, length = 0.0, False, 0
         while not done:
             action, _ = self.model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = self.eval_env.step(action)
-            total, length, done = total + float(reward), length + 1, terminated or truncated
-        self.evaluations.append({"timesteps": self.num_timesteps, "eval_reward": total, "eval_length": length})
+            obs, reward, dones, _ = self.eval_env.step(action)
+            total, length, done = total + float(reward[0]), length + 1, bool(dones[0])
         model: Any = self.model
-        if self._best is None or total > self._best[0]:
-            self._best = (total, {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
+        evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, "eval_reward": total, "eval_length": length}
+        if self.score is not None:
+            evaluation |= self.score(model.actor.mu)
+        self.evaluations.append(evaluation)
+        if self._best is None or self._rank(evaluation) > self._best[0]:
+            self._best = (self._rank(evaluation), {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
+        scored = (f" PQR-MSE {evaluation['pqr_mse']:.3g} {'completed' if evaluation['completed'] else 'not completed'}"
+                  if self.score is not None else "")
+        print(f"[{self.label}] evaluation at step {self.num_timesteps}/{self.total}: return {total:.3f}{scored}",
+              file=sys.stderr, flush=True)
 
     def _on_training_start(self) -> None:
         self._first_obs = self.model._last_obs.copy()  # type: ignore[union-attr]
+        self._returns = np.zeros(len(self._first_obs))
+        self._lengths = np.zeros(len(self._first_obs), dtype=int)
         if not self.resumed:
             self._evaluate()  # the zero residual: the base policy alone
 
     def _on_training_end(self) -> None:
-        self._evaluate()
+        if not self.evaluations or self.evaluations[-1]["timesteps"] != self.num_timesteps:
+            self._evaluate()
         if self._best is not None:
             model: Any = self.model
             model.actor.load_state_dict(self._best[1])
-            best = max(self.evaluations, key=lambda e: e["eval_reward"])
-            print(f"[{self.label}] kept the actor of step {best['timesteps']} (eval reward {best['eval_reward']:.3f})",
+            best = max(self.evaluations, key=self._rank)
+            print(f"[{self.label}] kept the actor of step {best['timesteps']} (eval return {best['eval_reward']:.3f})",
                   file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
-        self._return += float(self.locals["rewards"][0])
-        self._length += 1
-        if self.eval_every and self.num_timesteps % self.eval_every == 0:
+        rewards, dones = self.locals["rewards"], self.locals["dones"]
+        self._returns += rewards
+        self._lengths += 1
+        if self.eval_every and self.num_timesteps >= self._next_eval:
             self._evaluate()
-        if self.locals["dones"][0]:
+            self._next_eval += self.eval_every
+        new_obs = self.locals["new_obs"]
+        for i in np.flatnonzero(dones):
             with torch.no_grad():
-                obs = torch.as_tensor(self._first_obs, dtype=torch.float32)
+                obs = torch.as_tensor(self._first_obs[i : i + 1], dtype=torch.float32)
                 model: Any = self.model
                 q0 = float(model.critic.q1_forward(obs, model.actor(obs)).mean())
-            info = self.locals["infos"][0]
+            info = self.locals["infos"][i]
             self.rows.append({"episode": len(self.rows) + 1, "timesteps": self.num_timesteps,
-                              "episode_reward": self._return, "episode_length": self._length, "q0": q0,
-                              "completed_reference": float(bool(info.get("TimeLimit.truncated", False)
-                                                               or not info.get("reason")))})
+                              "episode_reward": float(self._returns[i]), "episode_length": int(self._lengths[i]),
+                              "q0": q0, "completed_reference": float(bool(info.get("TimeLimit.truncated", False)
+                                                                         or not info.get("reason")))})
+            self._first_obs[i] = new_obs[i]
+            self._returns[i], self._lengths[i] = 0.0, 0
+        if dones.any():
+            last = self.rows[-1]
             print(f"[{self.label}] step {self.num_timesteps}/{self.total} episode {len(self.rows)} "
-                  f"reward {self._return:.3f} length {self._length} Q0 {q0:.3f} "
+                  f"reward {last['episode_reward']:.3f} length {last['episode_length']} Q0 {last['q0']:.3f} "
                   f"({self.num_timesteps / (time.perf_counter() - self.start):.0f} steps/s)",
                   file=sys.stderr, flush=True)
-            self._return, self._length = 0.0, 0
-            self._first_obs = self.locals["new_obs"].copy()
-            self._at_boundary = True
+        self._at_boundary = bool(dones.all())
         return True
+
+
+def rank_of(scored: bool) -> Callable[[dict[str, Any]], tuple[float, ...]]:
+    """How evaluations are ordered (higher is better): completed first, then the lowest PQR-MSE when they were
+    scored by the evaluator, else the return of the deterministic episode."""
+    if scored:
+        return lambda e: (float(e["completed"]), -e["pqr_mse"])
+    return lambda e: (e["eval_reward"],)
 
 
 def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     torch.manual_seed(config.seed)
     torch.set_num_threads(torch_threads(config.threads))
     noise = DecayingOUNoise(4, config.noise_std, config.noise_theta, config.env.period_s, config.noise_decay,
-                            config.seed)
-    model = ResidualTD3("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
+                            config.seed, getattr(env, "num_envs", 1))
+    policy = LayerNormTD3Policy if config.layer_norm_critic else "MlpPolicy"
+    model = ResidualTD3(policy, env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
                         learning_starts=config.warmup_steps, batch_size=config.batch_size, tau=config.tau,
-                        gamma=config.gamma,
-                        train_freq=1, gradient_steps=1, action_noise=noise, policy_delay=config.policy_delay,
+                        gamma=config.gamma, train_freq=1, gradient_steps=config.gradient_steps,
+                        action_noise=noise, policy_delay=config.policy_delay,
                         target_update_interval=config.target_update_interval,
-                        critic_only_updates=config.critic_only_updates,
+                        critic_only_updates=config.critic_only_updates, residual_penalty=config.residual_penalty,
                         policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, device="cpu",
                         verbose=0)
     zero_last_layer(model)
     return model
 
 
-def train(make_env: Any, config: AdaptConfig, label: str, checkpoint: Path | None = None, key: str = "",
-          checkpoint_every_s: float = 30.0) -> tuple[ResidualTD3, dict[str, Any], float]:
-    """Train on ``make_env()`` for ``config.timesteps`` (a second ``make_env()`` for the periodic deterministic
-    evaluations); returns the model holding the best evaluated actor, the curves (``episodes``,
-    ``evaluations``) and the wall time.
+def train(make_env: Callable[[int, int, int], Any], config: AdaptConfig, label: str, checkpoint: Path | None = None,
+          key: str = "", checkpoint_every_s: float = 30.0,
+          score: Callable[[nn.Module], dict[str, Any]] | None = None) -> tuple[ResidualTD3, dict[str, Any], float]:
+    """Train for ``config.timesteps`` on ``make_env(n_envs, seed, sync_every)`` (a ``VecEnv``, see
+    :class:`pilotcore.learn.vecenv.ManeuverTrackingVecEnv`); ``make_env(1, seed, 0)`` flies the periodic
+    deterministic evaluations, and ``score`` rates each evaluated actor (see :class:`CurveCallback`). Returns
+    the model holding the best evaluated actor, the curves (``episodes``, ``evaluations``) and the wall time.
 
     With ``checkpoint``, the whole training state (networks, optimisers, replay buffer, noise, every RNG, the
-    environment's generator, the curves) is saved at an episode boundary at most every ``checkpoint_every_s``
-    and once finished; a killed run resumes from it to the same actor as an uninterrupted run. ``key`` names
-    what the run depends on beyond ``config`` and ``label`` (base policy, aircraft, reference).
+    environments' generator and step count, the curves) is saved at a step where every copy restarted together,
+    at most every ``checkpoint_every_s`` and once finished; a killed run resumes from it to the same actor as an
+    uninterrupted run. ``key`` names what the run depends on beyond ``config`` and ``label`` (base policy,
+    aircraft, reference).
     """
-    from stable_baselines3.common.monitor import Monitor
-
-    model = make_td3(Monitor(make_env()), config)
-    callback = CurveCallback(label, config.timesteps, make_env(), config.eval_every)
+    model = make_td3(make_env(config.n_envs, config.seed, config.sync_every), config)
+    callback = CurveCallback(label, config.timesteps, make_env(1, config.seed, 0), config.eval_every, score)
     run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
                                         code_hash(__name__)]) if checkpoint else ""
     saved = checkpoint_store.load(checkpoint, run_key, label)
@@ -335,7 +452,7 @@ def _training_state(model: ResidualTD3, callback: CurveCallback, seconds: float,
     buffer: Any = model.replay_buffer
     filled = buffer.buffer_size if buffer.full else buffer.pos
     noise: Any = model.action_noise
-    env: Any = model.get_env().envs[0].unwrapped  # type: ignore[union-attr]
+    env: Any = model.get_env()
     return {
         "policy": model.policy.state_dict(), "actor_optimiser": model.actor.optimizer.state_dict(),
         "critic_optimiser": model.critic.optimizer.state_dict(),
@@ -345,7 +462,7 @@ def _training_state(model: ResidualTD3, callback: CurveCallback, seconds: float,
         "noise": {"rng": noise.rng.bit_generator.state, "state": torch.from_numpy(noise.state.copy()),
                   "steps": noise.steps},
         "torch_rng": torch.get_rng_state(), "numpy_rng": checkpoint_store.numpy_global_state(),
-        "python_rng": random.getstate(), "env_rng": env.reset_rng_state,
+        "python_rng": random.getstate(), "env_rng": env.reset_rng_state, "env_steps": env.steps,
         "callback": callback.state(), "seconds": seconds, "finished": finished,
     }
 
@@ -367,10 +484,9 @@ def _restore_training(model: ResidualTD3, callback: CurveCallback, state: dict[s
     noise.rng.bit_generator.state = state["noise"]["rng"]
     noise.state, noise.steps = state["noise"]["state"].numpy().copy(), state["noise"]["steps"]
     vec: Any = model.get_env()
-    vec.reset()  # spends the seed SB3 gave the environment at construction
-    vec.envs[0].unwrapped.np_random.bit_generator.state = state["env_rng"]
-    obs, _ = vec.envs[0].reset()  # the episode that began at the saved boundary, drawn again
-    model._last_obs = np.asarray(obs)[None].copy()
+    vec.rng.bit_generator.state = state["env_rng"]
+    model._last_obs = vec.reset()  # the episodes that began at the saved boundary, drawn again
+    vec.steps = state["env_steps"]
     callback.restore(state["callback"], state["seconds"])
     torch.set_rng_state(state["torch_rng"])
     checkpoint_store.set_numpy_global_state(state["numpy_rng"])
@@ -381,10 +497,10 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def actor_network(net_arch: tuple[int, ...]) -> nn.Sequential:
+def actor_network(net_arch: tuple[int, ...], n_observations: int = N_OBSERVATIONS) -> nn.Sequential:
     """The layout of SB3's TD3 actor (``mu``): Linear-ReLU ... Linear-Tanh, for loading its state dict."""
     layers: list[nn.Module] = []
-    width = N_OBSERVATIONS
+    width = n_observations
     for hidden in net_arch:
         layers += [nn.Linear(width, hidden), nn.ReLU()]
         width = hidden
@@ -408,7 +524,7 @@ def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
 def load_residual(directory: Path) -> tuple[nn.Sequential, dict[str, Any]]:
     """The residual actor of a model directory, after checking its SHA-256 against the card."""
     state, card = load_verified_state(directory, ACTOR_FILE, "actor_sha256", "residual model")
-    actor = actor_network(tuple(card["net_arch"]))
+    actor = actor_network(tuple(card["net_arch"]), EnvConfig(**card["env"]).n_observations)
     actor.load_state_dict(state)
     actor.eval()
     return actor, card
@@ -439,6 +555,7 @@ class ResidualController:
         self.base = WindowPolicyController(base_policy, config.period_s) if base_policy is not None else None
         self.actor, self.raw_reference, self.config = actor, reference, config
         self.every, self.n_steps, self.step = 1, 1, 0
+        self.integral = ErrorIntegral(config, 0)
         self.held = np.zeros((0, 4))
         self.trim = np.zeros((0, 4))
 
@@ -450,6 +567,7 @@ class ResidualController:
             self.base.reset(aircraft)
         self.trim = aircraft.trim_commands
         self.held = self.trim.copy()
+        self.integral = ErrorIntegral(self.config, aircraft.n)
         self.step = 0
 
     def __call__(self, aircraft: Any, omega_ref: FloatArray, omega_dot_ref: FloatArray, throttle_ref: FloatArray,
@@ -460,17 +578,36 @@ class ResidualController:
             base = self.trim
         if self.step % self.every == 0:
             obs = aircraft.observation()
+            if self.step > 0:
+                self.integral.add(omega_ref, obs, self.every * dt_s)
             progress = (self.step // self.every) / self.n_steps
             if self.actor is None:
                 residual = np.zeros_like(base)
             else:
-                vectors = np.stack([observation_vector(obs[i], omega_ref[i], base[i], progress)
-                                    for i in range(len(obs))])
+                vectors = np.stack([observation_vector(obs[i], omega_ref[i], base[i], progress,
+                                                       self.integral.scaled(i)) for i in range(len(obs))])
                 with torch.no_grad():
                     residual = self.actor(torch.as_tensor(vectors)).numpy().astype(np.float64)
             self.held = np.clip(base + self.config.c_rl * residual, COMMAND_LOW, COMMAND_HIGH)
         self.step += 1
         return self.held, np.ones(len(self.held))
+
+
+def c_rl_for(deviation: float, config: AdaptConfig) -> float:
+    """C_RL by the paper's rule from the measured deviation of the dynamics (``env.c_rl`` when the rule is off)."""
+    if config.c_rl_per_deviation == 0.0:
+        return config.env.c_rl
+    return float(np.clip(config.c_rl_per_deviation * deviation, config.c_rl_min, 1.0))
+
+
+def measured_c_rl(fleet: Any, config: AdaptConfig, vt_fps: float, h_ft: float) -> dict[str, Any]:
+    """The deviation of ``config.aircraft``'s dynamics from the target's at the trim (vt_fps, h_ft), per surface
+    and overall, and the C_RL :func:`c_rl_for` gives for it, with the rule in words."""
+    deviation = dynamics_deviation(fleet.targets["target"], fleet.targets[config.aircraft],
+                                   Probe(vt_fps=vt_fps, h_ft=h_ft))
+    return {**deviation, "c_rl": c_rl_for(deviation["deviation"], config),
+            "rule": "fixed: adapt.env.c_rl" if config.c_rl_per_deviation == 0.0 else
+            f"clip({config.c_rl_per_deviation:g} x deviation, {config.c_rl_min:g}, 1)"}
 
 
 def replace_env(config: AdaptConfig, **changes: Any) -> AdaptConfig:

@@ -83,7 +83,8 @@ def tl_table(tl: dict[str, Any]) -> list[str]:
                 lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | {_f(published)} | "
                              f"{_yes(row['completed'])} |")
     lines += ["", "TL on heavier targets (weight added as a fraction of the gross weight, inertias alike; +20 % is "
-              "the updated target):", "", "| maneuver | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
+              "the weight part of the updated target's change):", "",
+              "| maneuver | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
               "|---|" + "---|" * 5]
     for maneuver, rows in tl.items():
         sweep = rows.get("weight_sweep", {})
@@ -110,22 +111,22 @@ def adapt_table(ad: dict[str, Any]) -> list[str]:
             if row:
                 lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | "
                              f"{_yes(row['completed'])} |")
-    lines += ["", "| maneuver | TL+TD3 (updated) / TL (nominal) | training s | env steps/s | actor kept (step): "
-              "TL+TD3, scratch |", "|---|---|---|---|---|"]
+    lines += ["", "| maneuver | deviation | C_RL | TL+TD3 (updated) / TL (nominal) | training s | env steps/s | "
+              "actor kept (step) | TD3 from scratch |", "|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in ad.items():
-        lines.append(f"| {maneuver} | {_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} "
-                     f"| {_f(rows.get('steps_per_s'), 3)} | {rows.get('kept_actor_of_step', '')}, "
-                     f"{rows.get('scratch_kept_actor_of_step', '')} |")
-    lines += ["", "Weight sweep (fraction of the target's gross weight added; inertias scaled alike):", "",
-              "| maneuver | policy | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",
-              "|---|---|" + "---|" * 5]
+        lines.append(f"| {maneuver} | {_f(rows.get('deviation'), 3)} | {_f(rows.get('c_rl'), 3)} | "
+                     f"{_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} | "
+                     f"{_f(rows.get('steps_per_s'), 3)} | {rows.get('kept_actor_of_step', '')} | "
+                     f"{rows.get('td3_scratch_summary', '')} |")
+    sizes = sorted({size for rows in ad.values() for size in rows.get("change_sweep", {})},
+                   key=lambda key: float(key[1:]))
+    lines += ["", "Along the design change (x0: the target, x1: the updated target; PQR-MSE, ✓ completed):", "",
+              "| maneuver | policy | " + " | ".join(sizes) + " |", "|---|---|" + "---|" * len(sizes)]
     for maneuver, rows in ad.items():
-        sweep = rows.get("weight_sweep", {})
+        sweep = rows.get("change_sweep", {})
         for policy in ("tl", "tl_td3"):
-            cells = []
-            for w in (0, 10, 20, 30, 40):
-                cell = sweep.get(f"{policy}_{w}pct")
-                cells.append(f"{_f(cell['pqr_mse'], 3)} {'✓' if cell['completed'] else '✗'}" if cell else "—")
+            cells = [f"{_f(sweep[k][policy]['pqr_mse'], 3)} {'✓' if sweep[k][policy]['completed'] else '✗'}"
+                     if k in sweep else "—" for k in sizes]
             lines.append(f"| {maneuver} | {policy} | " + " | ".join(cells) + " |")
     return [*lines, "", "✓ completed, ✗ not.", ""]
 

@@ -1,0 +1,98 @@
+"""How large a design change is: the change scaled by a factor, and the measured deviation of the dynamics.
+
+A change is the difference between two :class:`TargetParams` of one JSBSim model (the target and the
+updated target). :func:`scaled_change` gives the aircraft at a fraction of it (0: the target, 1: the updated
+target, above 1: further along the same direction), for the change-size sweeps. :func:`dynamics_deviation`
+measures the change in the aircraft's response: the same doublet on each surface from the same trim, flown
+by both aircraft, compared in body rates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams, model_mass_balance
+from pilotcore.data.schema import ObsIndex
+from pilotcore.errors import ConfigError
+
+FloatArray = npt.NDArray[np.float64]
+
+_MASS = (("empty_weight_lbf", "emptywt"), ("ixx_slugft2", "ixx"), ("iyy_slugft2", "iyy"), ("izz_slugft2", "izz"),
+         ("ixz_slugft2", "ixz"))
+_NEUTRAL = {"cg_aft_in": 0.0, "elevator_authority": 1.0, "aileron_authority": 1.0, "rudder_authority": 1.0,
+            "actuator_lag_s": 0.0}
+
+
+def _values(params: TargetParams, own: dict[str, float]) -> dict[str, float]:
+    """Every changeable quantity of ``params`` with 'keep the model's' (0) replaced by the model's value."""
+    out = {name: getattr(params, name) or own[tag] for name, tag in _MASS}  # ixz in the XML's sign, as both keep it
+    return out | {name: getattr(params, name) for name in _NEUTRAL}
+
+
+def scaled_change(nominal: TargetParams, updated: TargetParams, size: float) -> TargetParams:
+    """The aircraft ``size`` of the way from ``nominal`` to ``updated`` (every quantity moved linearly)."""
+    if (nominal.model, nominal.fbw_override) != (updated.model, updated.fbw_override):
+        raise ConfigError(f"a change is between two parameter sets of one model; got {nominal.model} and "
+                          f"{updated.model}")
+    if size == 0.0:
+        return nominal
+    if size == 1.0:
+        return updated
+    own = model_mass_balance(nominal.model)
+    a, b = _values(nominal, own), _values(updated, own)
+    moved = {name: a[name] + size * (b[name] - a[name]) for name in a}
+    mass_changed = any(moved[name] != a[name] for name, _ in _MASS)
+    if not mass_changed:
+        moved |= {name: getattr(nominal, name) for name, _ in _MASS}
+    changed = dataclasses.replace(nominal, **moved)  # type: ignore[arg-type]
+    changed.validate(f"change x{size:g}")
+    return changed
+
+
+@dataclasses.dataclass(frozen=True)
+class Probe:
+    """The doublet flown on each surface: ``amplitude`` (normalised command) for ``pulse_s`` up, as long
+    down, then back to trim, recorded for ``seconds`` at ``(vt_fps, h_ft)``."""
+
+    vt_fps: float = 750.0
+    h_ft: float = 15000.0
+    amplitude: float = 0.05
+    pulse_s: float = 0.5
+    seconds: float = 3.0
+
+
+def rate_responses(params: TargetParams, probe: Probe) -> FloatArray:
+    """(3 surfaces, samples, 3 rates): P, Q, R minus their trim values after a doublet on the elevator, the
+    aileron and the rudder, each from a fresh trim."""
+    aircraft = JSBSimAircraft(params)
+    every = 1
+    n = round(probe.seconds / aircraft.dt_s)
+    pulse = round(probe.pulse_s / aircraft.dt_s)
+    out = np.zeros((3, n, 3))
+    for surface in range(3):
+        first = aircraft.reset_to([probe.vt_fps], [probe.h_ft])
+        trim = aircraft.trim_commands
+        for k in range(n):
+            command = trim.copy()
+            sign = 1.0 if k < pulse else -1.0 if k < 2 * pulse else 0.0
+            command[0, 1 + surface] += sign * probe.amplitude
+            aircraft.step(command, every)
+            obs = aircraft.observation()[0]
+            out[surface, k] = obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - first[0, [
+                ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]]
+    return out
+
+
+def dynamics_deviation(nominal: TargetParams, updated: TargetParams, probe: Probe | None = None) -> dict[str, Any]:
+    """The relative change of the body-rate response to each surface's doublet: ``|w_updated - w_nominal| /
+    |w_nominal|`` over the record (the response's own axis and the cross-coupled ones together), per surface,
+    and their maximum (``deviation``): 0 for the same aircraft, 0.5 when a response is half as large."""
+    probe = probe or Probe()
+    a, b = rate_responses(nominal, probe), rate_responses(updated, probe)
+    per = [float(np.linalg.norm(b[s] - a[s]) / max(float(np.linalg.norm(a[s])), 1e-12)) for s in range(3)]
+    return {"elevator": per[0], "aileron": per[1], "rudder": per[2], "deviation": max(per),
+            "probe": dataclasses.asdict(probe)}
