@@ -189,7 +189,7 @@ adapt:
   eval_every: 2000
   # Weight of the squared residual in the actor's loss: without it the actor left zero and never scored better
   # again (measured).
-  residual_penalty: 1.0
+  residual_penalty: 0.3
   layer_norm_critic: false
   learning_rate: 0.0001
   gamma: 0.99

@@ -31,7 +31,7 @@ def test_neutral_design_fields_fly_bit_for_bit_like_the_model() -> None:
     for params in (NOMINAL, dataclasses.replace(NOMINAL, elevator_authority=1.0, actuator_lag_s=0.0)):
         aircraft = JSBSimAircraft(params)
         aircraft.reset_to([750.0], [15000.0])
-        command = aircraft.trim_commands + [0.0, 0.05, -0.03, 0.02]
+        command = aircraft.trim_commands + np.array([0.0, 0.05, -0.03, 0.02])
         for _ in range(50):
             aircraft.step(command, 2)
         flights.append(aircraft.observation())
@@ -51,7 +51,7 @@ def test_smaller_surfaces_need_more_command_to_trim_and_answer_less() -> None:
         aircraft.step(command, 100)
         held = aircraft.observation()
         assert abs(held[0, ObsIndex.P_RPS]) < 1e-3 and abs(held[0, ObsIndex.H_FT] - first[0, ObsIndex.H_FT]) < 5.0
-        stepped = command + [0.0, 0.0, 0.1, 0.0]
+        stepped = command + np.array([0.0, 0.0, 0.1, 0.0])
         aircraft.step(stepped, 30)
         rolls[name] = aircraft.observation()[0, ObsIndex.P_RPS] - held[0, ObsIndex.P_RPS]
     assert rolls["half"] / rolls["nominal"] == pytest.approx(0.5, abs=0.05)

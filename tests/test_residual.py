@@ -274,7 +274,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert curve and {"episode", "episode_reward", "q0"} <= set(curve[0])
     evaluations = json.loads((tmp_path / "plots" / "split_s_evaluations.json").read_text())["evaluations"]
     assert [e["timesteps"] for e in evaluations] == [0, 96, 192, 200]  # start, every 96, end
-    assert all({"pqr_mse", "completed", "eval_reward"} <= set(e) for e in evaluations)
+    assert all({"pqr_mse", "completed"} <= set(e) for e in evaluations)
     best = max(evaluations, key=lambda e: (e["completed"], -e["pqr_mse"]))
     assert rows["kept_actor_of_step"] == best["timesteps"]
     assert evaluations[0]["pqr_mse"] == pytest.approx(rows["tl"]["pqr_mse"], rel=1e-12)  # step 0: TL alone

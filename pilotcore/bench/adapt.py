@@ -26,27 +26,35 @@ from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
 from pilotcore.maneuvers.reference import load_reference, reference_path
 
 LEVERS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("one environment, the paper's TD3 table", {"n_envs": 1, "updates_per_step": 1.0, "critic_only_updates": 0,
-                                                "residual_penalty": 0.0, "layer_norm_critic": False}),
+    ("the paper's TD3 table (C_RL 0.1), one environment", {
+        "n_envs": 1, "updates_per_step": 1.0, "critic_only_updates": 0, "residual_penalty": 0.0,
+        "layer_norm_critic": False, "env.c_rl": 0.1, "env.integral_scale_rad": 0.0}),
+    ("+ C_RL by the rule from the measured deviation", {"env.c_rl": None}),
     ("+ 8 environments side by side", {"n_envs": 8}),
     ("+ 0.25 gradient steps per environment step", {"updates_per_step": 0.25}),
     ("+ critic warm-up on TL-flown transitions", {"critic_only_updates": None}),
     ("+ residual penalty", {"residual_penalty": None}),
     ("+ LayerNorm critic", {"layer_norm_critic": True}),
+    ("+ integrated rate errors observed", {"env.integral_scale_rad": 0.5}),
 )
-"""Each lever as the ``adapt`` fields it sets; None takes the configured value (or the default when the
-configuration leaves the lever off)."""
-_DEFAULTS = {"critic_only_updates": 2000, "residual_penalty": 1.0}
+"""Each lever as the ``adapt`` fields it sets (``env.<name>`` for the environment's); None takes the configured
+value (or the default when the configuration leaves the lever off)."""
+_DEFAULTS = {"critic_only_updates": 2000, "residual_penalty": 0.3}
 
 
 def lever_configs(config: residual.AdaptConfig, timesteps: int) -> list[tuple[str, residual.AdaptConfig]]:
     """The cumulative configurations of :data:`LEVERS`, then the configured one, all at ``timesteps``."""
     out: list[tuple[str, residual.AdaptConfig]] = []
     fields: dict[str, Any] = {}
+    env: dict[str, Any] = {}
     for name, changes in LEVERS:
         for key, value in changes.items():
-            fields[key] = value if value is not None else (getattr(config, key) or _DEFAULTS[key])
-        out.append((name, dataclasses.replace(config, timesteps=timesteps, **fields)))
+            if key.startswith("env."):
+                env[key[len("env."):]] = value if value is not None else getattr(config.env, key[len("env."):])
+            else:
+                fields[key] = value if value is not None else (getattr(config, key) or _DEFAULTS[key])
+        lever = residual.replace_env(dataclasses.replace(config, timesteps=timesteps, **fields), **env)
+        out.append((name, lever))
     out.append(("params.yaml as configured", dataclasses.replace(config, timesteps=timesteps)))
     return out
 
@@ -95,7 +103,8 @@ def bench(project: Any, maneuver_id: str, tl_models: Path, references: Path, tim
         kept = max(curves["evaluations"], key=residual.rank_of(scored=True))
         rows.append({"lever": name, "n_envs": lever.n_envs, "updates_per_step": lever.updates_per_step,
                      "critic_only_updates": lever.critic_only_updates, "residual_penalty": lever.residual_penalty,
-                     "layer_norm_critic": lever.layer_norm_critic, "timesteps": timesteps, "seconds": seconds,
+                     "layer_norm_critic": lever.layer_norm_critic,
+                     "integral_scale_rad": lever.env.integral_scale_rad, "timesteps": timesteps, "seconds": seconds,
                      "steps_per_s": timesteps / seconds, "kept_actor_of_step": kept["timesteps"],
                      "pqr_mse": kept["pqr_mse"], "completed": kept["completed"]})
     for row in rows:

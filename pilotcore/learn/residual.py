@@ -265,10 +265,10 @@ def zero_last_layer(model: TD3) -> None:
 
 class CurveCallback(BaseCallback):
     """Per episode of every environment copy: return, length, and Q0 = Q1(s0, actor(s0)) at the episode's first
-    observation. Every ``eval_every`` steps one deterministic episode on ``eval_env`` (and ``score(actor)``
-    when given: the evaluator's PQR-MSE and completion of TL + this residual); the best actor is kept and
-    restored at the end — the first that completes the maneuver with the lowest PQR-MSE when scored, else the
-    highest evaluation return."""
+    observation. Every ``eval_every`` steps the actor is evaluated: by ``score(actor)`` when given (the
+    evaluator's PQR-MSE and completion of TL + this residual), else by one deterministic episode on
+    ``eval_env`` (its return); the best actor is kept and restored at the end — the first that completes the
+    maneuver with the lowest PQR-MSE when scored, else the highest return."""
 
     def __init__(self, label: str, total: int, eval_env: Any = None, eval_every: int = 0,
                  score: Callable[[nn.Module], dict[str, Any]] | None = None) -> None:
@@ -305,26 +305,28 @@ class CurveCallback(BaseCallback):
     def _rank(self, evaluation: dict[str, Any]) -> tuple[float, ...]:
         return rank_of(self.score is not None)(evaluation)
 
-    def _evaluate(self) -> None:
-        if self.eval_env is None:
-            return
+    def _episode(self) -> dict[str, Any]:
         obs = self.eval_env.reset()
         total, done, length = 0.0, False, 0
         while not done:
             action, _ = self.model.predict(obs, deterministic=True)
             obs, reward, dones, _ = self.eval_env.step(action)
             total, length, done = total + float(reward[0]), length + 1, bool(dones[0])
+        return {"eval_reward": total, "eval_length": length}
+
+    def _evaluate(self) -> None:
+        if self.eval_env is None and self.score is None:
+            return
         model: Any = self.model
-        evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, "eval_reward": total, "eval_length": length}
-        if self.score is not None:
-            evaluation |= self.score(model.actor.mu)
+        found = self.score(model.actor.mu) if self.score is not None else self._episode()
+        evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, **found}
         self.evaluations.append(evaluation)
         if self._best is None or self._rank(evaluation) > self._best[0]:
             self._best = (self._rank(evaluation), {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
-        scored = (f" PQR-MSE {evaluation['pqr_mse']:.3g} {'completed' if evaluation['completed'] else 'not completed'}"
-                  if self.score is not None else "")
-        print(f"[{self.label}] evaluation at step {self.num_timesteps}/{self.total}: return {total:.3f}{scored}",
-              file=sys.stderr, flush=True)
+        said = (f"PQR-MSE {evaluation['pqr_mse']:.3g}, {'completed' if evaluation['completed'] else 'not completed'}"
+                if self.score is not None else f"return {evaluation['eval_reward']:.3f}")
+        print(f"[{self.label}] evaluation at step {self.num_timesteps}/{self.total}: {said}", file=sys.stderr,
+              flush=True)
 
     def _on_training_start(self) -> None:
         self._first_obs = self.model._last_obs.copy()  # type: ignore[union-attr]
@@ -340,8 +342,7 @@ class CurveCallback(BaseCallback):
             model: Any = self.model
             model.actor.load_state_dict(self._best[1])
             best = max(self.evaluations, key=self._rank)
-            print(f"[{self.label}] kept the actor of step {best['timesteps']} (eval return {best['eval_reward']:.3f})",
-                  file=sys.stderr, flush=True)
+            print(f"[{self.label}] kept the actor of step {best['timesteps']}", file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals["rewards"], self.locals["dones"]
@@ -414,7 +415,8 @@ def train(make_env: Callable[[int, int, int], Any], config: AdaptConfig, label: 
     aircraft, reference).
     """
     model = make_td3(make_env(config.n_envs, config.seed, config.sync_every), config)
-    callback = CurveCallback(label, config.timesteps, make_env(1, config.seed, 0), config.eval_every, score)
+    callback = CurveCallback(label, config.timesteps, make_env(1, config.seed, 0) if score is None else None,
+                             config.eval_every, score)
     run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
                                         code_hash(__name__)]) if checkpoint else ""
     saved = checkpoint_store.load(checkpoint, run_key, label)

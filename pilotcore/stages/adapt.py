@@ -227,10 +227,10 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
         for row in result["change_sweep"]:
             lines.append(f"| x{row['size']:g} | {row['deviation']:.3f} | {row['tl']['pqr_mse']:.4g} | "
                          f"{_outcome(row['tl'])} | {row['tl_td3']['pqr_mse']:.4g} | {_outcome(row['tl_td3'])} |")
-        lines += ["", "Learning curve (deterministic evaluations of TL + the residual):", "",
-                  "| step | return | PQR | completed |", "|---|---|---|---|"]
-        lines += [f"| {e['timesteps']} | {e['eval_reward']:.3f} | {e['pqr_mse']:.4g} | "
-                  f"{'yes' if e['completed'] else 'no'} |" for e in result["evaluations"]]
+        lines += ["", "Learning curve (TL + the residual flown through the evaluator):", "",
+                  "| step | PQR | completed |", "|---|---|---|"]
+        lines += [f"| {e['timesteps']} | {e['pqr_mse']:.4g} | {'yes' if e['completed'] else 'no'} |"
+                  for e in result["evaluations"]]
         lines.append("")
         runs = result["runs"]
         plot_trajectories({"TL on the nominal target": runs["tl_nominal_target"].table,
@@ -291,7 +291,7 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
               for key in ("episode_reward", "q0")}
     curves |= {f"{m}/tl_td3/evaluation_{key}": ([e["timesteps"] for e in r["evaluations"]],
                                                 [float(e[key]) for e in r["evaluations"]])
-               for m, r in results.items() for key in ("eval_reward", "pqr_mse", "completed")}
+               for m, r in results.items() for key in ("pqr_mse", "completed")}
     write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training", curves)
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
