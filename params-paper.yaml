@@ -39,10 +39,9 @@ tl:
   scratch_patience: 15
 
 adapt:
-  # The paper trains 1-2 hours per maneuver; 20,000 steps (about 5 min per run with this base policy in the
-  # loop, the maneuvers side by side) keep the stage near 15 min. Critic-only updates first, as in the quick
-  # profile.
-  timesteps: 20000
-  eval_every: 4000
-  critic_only_updates: 8000
-  threads: 2
+  # The paper trains 1-2 hours per maneuver; 100,000 steps, 8 environments side by side, take about 6 min per
+  # run with this base policy in the loop (`pilot bench adapt --paper-size-base`, docs/adaptation.md).
+  timesteps: 100000
+  eval_every: 5000
+  critic_only_updates: 2000
+  threads: 1

@@ -157,8 +157,8 @@ TINY_PROFILE = {
     "cdagger": {"iterations": 1, "epochs_per_iteration": 1, "gain_candidates": [1.0], "held_out": [[725.0, 15000.0]],
                 "max_train_windows": 500},
     "tl": {"epochs": 5, "patience": 5, "scratch_epochs": 2, "scratch_patience": 2, "weight_sweep": [0.0]},
-    "adapt": {"timesteps": 300, "eval_every": 150, "warmup_steps": 50, "critic_only_updates": 0,
-              "net_arch": [32, 32], "buffer_size": 2000, "weight_sweep": [0.0], "threads": 1},
+    "adapt": {"timesteps": 320, "eval_every": 160, "warmup_steps": 48, "critic_only_updates": 0,
+              "net_arch": [32, 32], "buffer_size": 2000, "change_sweep": [0.0], "threads": 1},
 }
 
 

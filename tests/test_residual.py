@@ -279,13 +279,14 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert rows["kept_actor_of_step"] == best["timesteps"]
     assert evaluations[0]["pqr_mse"] == pytest.approx(rows["tl"]["pqr_mse"], rel=1e-12)  # step 0: TL alone
     scratch_card = json.loads((tmp_path / "models" / "adapt_scratch" / "split_s" / "card.json").read_text())
-    scratch_best = max(scratch_card["evaluations"], key=lambda e: e["eval_reward"])
-    assert rows["scratch_kept_actor_of_step"] == scratch_card["kept_actor_of_step"] == scratch_best["timesteps"]
+    learned = [e for e in scratch_card["evaluations"] if e["timesteps"] > 0]  # its zero actor is never kept
+    scratch_best = max(learned, key=lambda e: e["eval_reward"])
+    assert rows["scratch_kept_actor_of_step"] == scratch_card["kept_actor_of_step"] == scratch_best["timesteps"] > 0
     assert scratch_card["evaluations"] != evaluations, "the scratch card repeats the TL+TD3 run's evaluations"
     first_return = scratch_card["evaluations"][0]["eval_reward"]
-    assert rows["td3_scratch_learned"] == (rows["scratch_kept_actor_of_step"] != 0
-                                           and scratch_best["eval_reward"] > first_return)
+    assert rows["td3_scratch_learned"] == (scratch_best["eval_reward"] > first_return)
     assert ("did not learn" in rows["td3_scratch_summary"]) != rows["td3_scratch_learned"]
+    assert f"best actor (step {scratch_best['timesteps']}) flies" in rows["td3_scratch_summary"]
     report = (tmp_path / "reports" / "adapt.md").read_text()
     assert "Measured deviation" in report and "| x1 |" in report and "Learning curve" in report
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()

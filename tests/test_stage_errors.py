@@ -41,6 +41,14 @@ def test_unknown_dagger_method_is_refused(tmp_path: Path) -> None:
     assert not (tmp_path / "m.json").exists()
 
 
+def test_change_sweep_and_bench_adapt_refuse_bad_options_in_one_line(tmp_path: Path) -> None:
+    _refused(["change-sweep", "--sizes", "0,half"], "--sizes: expected comma-separated numbers")
+    _refused(["change-sweep", "--sizes", "0,3"], "--sizes: every size must be in [0, 2]")
+    _refused(["change-sweep", "--tl-models", str(tmp_path / "none")], "no split_s policy in")
+    _refused(["bench", "adapt", "--timesteps", "0"], "--timesteps: must be >= 1")
+    _refused(["bench", "adapt", "--maneuver", "loop"], "loop")
+
+
 def test_report_refuses_a_missing_metrics_folder(tmp_path: Path) -> None:
     _refused(["report", "--metrics", str(tmp_path / "nothing")], "is not a folder")
 

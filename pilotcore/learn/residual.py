@@ -271,9 +271,11 @@ class CurveCallback(BaseCallback):
     maneuver with the lowest PQR-MSE when scored, else the highest return."""
 
     def __init__(self, label: str, total: int, eval_env: Any = None, eval_every: int = 0,
-                 score: Callable[[nn.Module], dict[str, Any]] | None = None) -> None:
+                 score: Callable[[nn.Module], dict[str, Any]] | None = None, keep_start: bool = True) -> None:
         super().__init__()
         self.label, self.total, self.eval_env, self.eval_every, self.score = label, total, eval_env, eval_every, score
+        self.keep_start = keep_start
+        """False: the step-0 actor is evaluated but never kept (TD3 from scratch: its zero actor is no policy)."""
         self.rows: list[dict[str, float]] = []
         self.evaluations: list[dict[str, Any]] = []
         self.start = time.perf_counter()
@@ -321,7 +323,8 @@ class CurveCallback(BaseCallback):
         found = self.score(model.actor.mu) if self.score is not None else self._episode()
         evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, **found}
         self.evaluations.append(evaluation)
-        if self._best is None or self._rank(evaluation) > self._best[0]:
+        if (self.keep_start or self.num_timesteps > 0) and (self._best is None
+                                                             or self._rank(evaluation) > self._best[0]):
             self._best = (self._rank(evaluation), {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
         said = (f"PQR-MSE {evaluation['pqr_mse']:.3g}, {'completed' if evaluation['completed'] else 'not completed'}"
                 if self.score is not None else f"return {evaluation['eval_reward']:.3f}")
@@ -341,7 +344,7 @@ class CurveCallback(BaseCallback):
         if self._best is not None:
             model: Any = self.model
             model.actor.load_state_dict(self._best[1])
-            best = max(self.evaluations, key=self._rank)
+            best = max((e for e in self.evaluations if self.keep_start or e["timesteps"] > 0), key=self._rank)
             print(f"[{self.label}] kept the actor of step {best['timesteps']}", file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
@@ -374,6 +377,11 @@ class CurveCallback(BaseCallback):
         return True
 
 
+def kept_evaluation(evaluations: list[dict[str, Any]], scored: bool, keep_start: bool = True) -> dict[str, Any]:
+    """The evaluation whose actor :func:`train` kept."""
+    return max((e for e in evaluations if keep_start or e["timesteps"] > 0), key=rank_of(scored))
+
+
 def rank_of(scored: bool) -> Callable[[dict[str, Any]], tuple[float, ...]]:
     """How evaluations are ordered (higher is better): completed first, then the lowest PQR-MSE when they were
     scored by the evaluator, else the return of the deterministic episode."""
@@ -401,11 +409,12 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
 
 
 def train(make_env: Callable[[int, int, int], Any], config: AdaptConfig, label: str, checkpoint: Path | None = None,
-          key: str = "", checkpoint_every_s: float = 30.0,
-          score: Callable[[nn.Module], dict[str, Any]] | None = None) -> tuple[ResidualTD3, dict[str, Any], float]:
+          key: str = "", checkpoint_every_s: float = 30.0, score: Callable[[nn.Module], dict[str, Any]] | None = None,
+          keep_start: bool = True) -> tuple[ResidualTD3, dict[str, Any], float]:
     """Train for ``config.timesteps`` on ``make_env(n_envs, seed, sync_every)`` (a ``VecEnv``, see
     :class:`pilotcore.learn.vecenv.ManeuverTrackingVecEnv`); ``make_env(1, seed, 0)`` flies the periodic
-    deterministic evaluations, and ``score`` rates each evaluated actor (see :class:`CurveCallback`). Returns
+    deterministic evaluations, and ``score`` rates each evaluated actor (see :class:`CurveCallback`; with
+    ``keep_start`` False the step-0 actor is never the one kept). Returns
     the model holding the best evaluated actor, the curves (``episodes``, ``evaluations``) and the wall time.
 
     With ``checkpoint``, the whole training state (networks, optimisers, replay buffer, noise, every RNG, the
@@ -416,7 +425,7 @@ def train(make_env: Callable[[int, int, int], Any], config: AdaptConfig, label: 
     """
     model = make_td3(make_env(config.n_envs, config.seed, config.sync_every), config)
     callback = CurveCallback(label, config.timesteps, make_env(1, config.seed, 0) if score is None else None,
-                             config.eval_every, score)
+                             config.eval_every, score, keep_start)
     run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
                                         code_hash(__name__)]) if checkpoint else ""
     saved = checkpoint_store.load(checkpoint, run_key, label)

@@ -74,7 +74,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     model, curves, seconds = residual.train(environments(base, config.env), config, f"adapt {maneuver_id}",
                                             at("tl_td3"), depends, score=score)
     curve = curves["episodes"]
-    kept = max(curves["evaluations"], key=residual.rank_of(scored=True))["timesteps"]
+    kept = residual.kept_evaluation(curves["evaluations"], scored=True)["timesteps"]
     card = {"stage": "adapt", "maneuver": maneuver_id, "aircraft": config.aircraft, "env_id": ENV_ID,
             "base": {"path": str(base_dir), "weights_sha256": base_card["weights_sha256"]},
             "env": dataclasses.asdict(config.env), "net_arch": list(config.net_arch),
@@ -86,9 +86,9 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     scratch_config = residual.replace_env(config, c_rl=config.scratch_c_rl)
     scratch, scratch_curves, scratch_seconds = residual.train(
         environments(None, scratch_config.env), scratch_config, f"td3-scratch {maneuver_id}", at("td3_scratch"),
-        depends)
+        depends, keep_start=False)
     scratch_curve = scratch_curves["episodes"]
-    scratch_kept = max(scratch_curves["evaluations"], key=residual.rank_of(scored=False))["timesteps"]
+    scratch_kept = residual.kept_evaluation(scratch_curves["evaluations"], scored=False, keep_start=False)["timesteps"]
     residual.save_residual(scratch, models / "adapt_scratch" / maneuver_id,
                            {**card, "stage": "adapt_scratch", "base": None,
                             "env": dataclasses.asdict(scratch_config.env), "train_seconds": scratch_seconds,
@@ -112,8 +112,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
     rows = {name: eval_record(run, maneuver_id, "target" if name == "tl_nominal_target" else config.aircraft, name,
                               "") for name, run in runs.items()}
     reference_s = float(reference[-1, 0] - reference[0, 0])
-    scratch_learned = scratch_summary(scratch_curves["evaluations"], scratch_kept, runs["td3_scratch"].duration_s,
-                                      reference_s)
+    scratch_learned = scratch_summary(scratch_curves["evaluations"], scratch_kept, runs["td3_scratch"], reference_s)
     table = change_table(project, maneuver_id, base, reference, (actor, config.env), runs)
     return {"rows": rows, "curve": curve, "scratch_curve": scratch_curve, "change_sweep": table, "runs": runs,
             "evaluations": curves["evaluations"], "scratch_evaluations": scratch_curves["evaluations"],
@@ -134,18 +133,19 @@ def tl_change_sweep(project: Any, tl_models: Path, references: Path, sizes: tupl
     return out
 
 
-def scratch_summary(evaluations: list[dict[str, Any]], kept: int, flown_s: float, reference_s: float
-                    ) -> dict[str, Any]:
-    """What TD3 from scratch learned: nothing when the actor kept is step 0's (the trim command held), else how
-    far into the reference its evaluation flew and its return against step 0's."""
+def scratch_summary(evaluations: list[dict[str, Any]], kept: int, run: Any, reference_s: float) -> dict[str, Any]:
+    """What TD3 from scratch learned: its best actor after step 0 (``kept``) as flown by the evaluator (``run``),
+    and whether its return beats step 0's, the zero actor, which holds the trim command."""
     first = evaluations[0]
     best = next(e for e in evaluations if e["timesteps"] == kept)
-    learned = kept != 0 and best["eval_reward"] > first["eval_reward"]
+    learned = best["eval_reward"] > first["eval_reward"]
+    ending = "completes" if run.completed else f"then {run.terminated_reason or '; '.join(run.completion_reasons)}"
+    summary = (f"best actor (step {kept}) flies {run.duration_s:.1f} s of the {reference_s:.1f} s reference, "
+               f"{ending}; return {best['eval_reward']:.2f} against {first['eval_reward']:.2f} holding the trim "
+               "command")
     return {"learned": learned, "kept_actor_of_step": kept, "eval_reward": best["eval_reward"],
-            "step0_eval_reward": first["eval_reward"], "flown_s": flown_s, "reference_s": reference_s,
-            "summary": (f"learned to hold the reference for {flown_s:.1f} s of {reference_s:.1f} s (return "
-                        f"{best['eval_reward']:.2f}; the trim command held: {first['eval_reward']:.2f})")
-            if learned else "did not learn (no evaluated actor beat holding the trim command)"}
+            "step0_eval_reward": first["eval_reward"], "flown_s": run.duration_s, "reference_s": reference_s,
+            "summary": summary if learned else f"did not learn to beat holding the trim command: {summary}"}
 
 
 def change_table(project: Any, maneuver_id: str, base: Any, reference: Any, residual_of: tuple[Any, Any] | None,
