@@ -256,7 +256,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     project = dataclasses.replace(
         project, sweep=dataclasses.replace(project.sweep, maneuvers=("split_s",)),
         adapt=dataclasses.replace(project.adapt, timesteps=200, change_sweep=(0.0, 1.0), threads=1,
-                                  net_arch=(32, 32), warmup_steps=48, eval_every=96, n_envs=4))
+                                  net_arch=(32, 32), warmup_steps=48, eval_every=96, n_envs=4, critic_only_updates=0))
     metrics = adapt.run_stage(project, out / "tl", refs, tmp_path / "models", tmp_path / "adapt.json",
                               tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots", tmp_path / "ckpt")
     assert not (tmp_path / "ckpt").exists(), "training checkpoints outlived the finished stage"
@@ -279,7 +279,8 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert rows["kept_actor_of_step"] == best["timesteps"]
     assert evaluations[0]["pqr_mse"] == pytest.approx(rows["tl"]["pqr_mse"], rel=1e-12)  # step 0: TL alone
     scratch_card = json.loads((tmp_path / "models" / "adapt_scratch" / "split_s" / "card.json").read_text())
-    learned = [e for e in scratch_card["evaluations"] if e["timesteps"] > 0]  # its zero actor is never kept
+    learned = [e for e in scratch_card["evaluations"] if e["actor_moved"]]  # its zero actor is never kept
+    assert learned and not scratch_card["evaluations"][0]["actor_moved"]
     scratch_best = max(learned, key=lambda e: e["eval_reward"])
     assert rows["scratch_kept_actor_of_step"] == scratch_card["kept_actor_of_step"] == scratch_best["timesteps"] > 0
     assert scratch_card["evaluations"] != evaluations, "the scratch card repeats the TL+TD3 run's evaluations"

@@ -275,7 +275,8 @@ class CurveCallback(BaseCallback):
         super().__init__()
         self.label, self.total, self.eval_env, self.eval_every, self.score = label, total, eval_env, eval_every, score
         self.keep_start = keep_start
-        """False: the step-0 actor is evaluated but never kept (TD3 from scratch: its zero actor is no policy)."""
+        """False: the actor is never kept before its first update (TD3 from scratch: its zero actor holds the trim
+        command, which is no policy)."""
         self.rows: list[dict[str, float]] = []
         self.evaluations: list[dict[str, Any]] = []
         self.start = time.perf_counter()
@@ -321,10 +322,12 @@ class CurveCallback(BaseCallback):
             return
         model: Any = self.model
         found = self.score(model.actor.mu) if self.score is not None else self._episode()
-        evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, **found}
+        first_update = (model.critic_only_updates // model.policy_delay + 1) * model.policy_delay
+        evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, "actor_moved": model._n_updates >= first_update,
+                                      **found}
         self.evaluations.append(evaluation)
-        if (self.keep_start or self.num_timesteps > 0) and (self._best is None
-                                                             or self._rank(evaluation) > self._best[0]):
+        if (self.keep_start or evaluation["actor_moved"]) and (self._best is None
+                                                                or self._rank(evaluation) > self._best[0]):
             self._best = (self._rank(evaluation), {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
         said = (f"PQR-MSE {evaluation['pqr_mse']:.3g}, {'completed' if evaluation['completed'] else 'not completed'}"
                 if self.score is not None else f"return {evaluation['eval_reward']:.3f}")
@@ -344,7 +347,7 @@ class CurveCallback(BaseCallback):
         if self._best is not None:
             model: Any = self.model
             model.actor.load_state_dict(self._best[1])
-            best = max((e for e in self.evaluations if self.keep_start or e["timesteps"] > 0), key=self._rank)
+            best = kept_evaluation(self.evaluations, self.score is not None, self.keep_start)
             print(f"[{self.label}] kept the actor of step {best['timesteps']}", file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
@@ -378,8 +381,10 @@ class CurveCallback(BaseCallback):
 
 
 def kept_evaluation(evaluations: list[dict[str, Any]], scored: bool, keep_start: bool = True) -> dict[str, Any]:
-    """The evaluation whose actor :func:`train` kept."""
-    return max((e for e in evaluations if keep_start or e["timesteps"] > 0), key=rank_of(scored))
+    """The evaluation whose actor :func:`train` kept (the first of the best: later equals do not replace it)."""
+    eligible = [e for e in evaluations if keep_start or e["actor_moved"]] or evaluations[-1:]  # else: the last
+    best = max(rank_of(scored)(e) for e in eligible)
+    return next(e for e in eligible if rank_of(scored)(e) == best)
 
 
 def rank_of(scored: bool) -> Callable[[dict[str, Any]], tuple[float, ...]]:
