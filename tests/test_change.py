@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pilotcore.aircraft.change import Probe, dynamics_deviation, rate_responses, scaled_change
+from pilotcore.aircraft.change import Probe, differences, dynamics_deviation, rate_responses, scaled_change
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams, model_mass_balance
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import ConfigError
@@ -75,6 +75,9 @@ def test_actuator_lag_delays_the_response_and_cg_aft_changes_the_pitch_trim() ->
 def test_a_change_scaled_by_zero_one_and_half_is_the_target_the_updated_target_and_between(updated) -> None:  # type: ignore[no-untyped-def]
     assert scaled_change(NOMINAL, updated, 0.0) == NOMINAL
     assert scaled_change(NOMINAL, updated, 1.0) == updated
+    changed = {name: (a, b) for name, a, b in differences(NOMINAL, updated)}
+    assert changed["empty_weight_lbf"] == (17400.0, 21526.0) and changed["aileron_authority"] == (1.0, 0.45)
+    assert "rudder_authority" not in changed
     half = scaled_change(NOMINAL, updated, 0.5)
     own = model_mass_balance("f16")
     assert half.empty_weight_lbf == pytest.approx((own["emptywt"] + updated.empty_weight_lbf) / 2)

@@ -33,6 +33,14 @@ def _values(params: TargetParams, own: dict[str, float]) -> dict[str, float]:
     return out | {name: getattr(params, name) for name in _NEUTRAL}
 
 
+def differences(nominal: TargetParams, updated: TargetParams) -> list[tuple[str, float, float]]:
+    """(parameter, nominal value, updated value) of every quantity the change moves, with 'keep the model's'
+    replaced by the model's own value."""
+    own = model_mass_balance(nominal.model)
+    a, b = _values(nominal, own), _values(updated, own)
+    return [(name, a[name], b[name]) for name in a if a[name] != b[name]]
+
+
 def scaled_change(nominal: TargetParams, updated: TargetParams, size: float) -> TargetParams:
     """The aircraft ``size`` of the way from ``nominal`` to ``updated`` (every quantity moved linearly)."""
     if (nominal.model, nominal.fbw_override) != (updated.model, updated.fbw_override):

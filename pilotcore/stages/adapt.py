@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from pilotcore import maneuvers
-from pilotcore.aircraft.change import Probe, dynamics_deviation, scaled_change
+from pilotcore.aircraft.change import Probe, differences, dynamics_deviation, scaled_change
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft
 from pilotcore.control.ndi import SourceModelNDI
@@ -177,10 +177,9 @@ def change_table(project: Any, maneuver_id: str, base: Any, reference: Any, resi
 
 
 def _changes(project: Any) -> str:
-    """The updated target's parameters that differ from the target's, as ``name: target -> updated``."""
+    """The updated target's parameters that differ from the target's, as ``name target -> updated``."""
     nominal, updated = project.fleet.targets["target"], project.fleet.targets[project.adapt.aircraft]
-    return ", ".join(f"{f.name} {getattr(nominal, f.name)!r} -> {getattr(updated, f.name)!r}"
-                     for f in dataclasses.fields(nominal) if getattr(nominal, f.name) != getattr(updated, f.name))
+    return ", ".join(f"{name} {a:g} -> {b:g}" for name, a, b in differences(nominal, updated))
 
 
 def _outcome(row: dict[str, Any]) -> str:
