@@ -1,10 +1,12 @@
 """Residual TD3 over seeds: how often TL + TD3 completes each maneuver on the updated target, and its spread.
 
     .venv/bin/python benchmarks/adapt_seeds.py [--seeds 0,1,2] [--maneuvers split_s,chandelle] [--json OUT]
+        [--set eval_every=1000 ...]
 
 Reads the pipeline's outputs (``models/tl``, ``data/references``) and ``params.yaml``; per seed and maneuver it
 trains the stage's TL + TD3 (``adapt.seed`` = the seed; TD3 from scratch is left out) and flies the kept
 actor through the evaluator on the updated target at the demo trim, beside TL on the nominal target.
+``--set name=value`` overrides an ``adapt`` field (YAML value) for a what-if over the same seeds.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import statistics
 import sys
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
@@ -66,8 +70,13 @@ def main() -> int:
     parser.add_argument("--maneuvers", default="split_s,chandelle")
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--json", dest="out", default=None)
+    parser.add_argument("--set", dest="changes", action="append", default=[], metavar="NAME=VALUE")
     args = parser.parse_args()
     project = load_params(Path(args.params))
+    changes = {name: yaml.safe_load(value) for name, value in (c.split("=", 1) for c in args.changes)}
+    if changes:
+        project = dataclasses.replace(project, adapt=dataclasses.replace(project.adapt, **changes))
+        project.adapt.validate("--set")
     rows = [one(project, m, int(seed)) for m in args.maneuvers.split(",") for seed in args.seeds.split(",")]
     summary = {}
     for m in args.maneuvers.split(","):

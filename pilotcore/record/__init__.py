@@ -76,8 +76,10 @@ def write_recording(path: Path, stage: str, rollouts: Iterable[tuple[str, FloatA
     return path
 
 
-def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list[float]]]) -> Path:
-    """Training curves (entity -> (episode numbers, values)) on an ``episode`` sequence timeline. Atomic."""
+def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list[float]]],
+                 timeline: str = "episode") -> Path:
+    """Training curves (entity -> (indexes, values)) on the sequence timeline ``timeline`` (episode numbers by
+    default). Atomic."""
     import rerun as rr
 
     with atomic_path(path) as tmp:
@@ -85,7 +87,7 @@ def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list
         rec.save(str(tmp))
         for entity, (episodes, values) in curves.items():
             if len(episodes):
-                rec.send_columns(f"training/{entity}", indexes=[rr.TimeColumn("episode", sequence=episodes)],
+                rec.send_columns(f"training/{entity}", indexes=[rr.TimeColumn(timeline, sequence=episodes)],
                                  columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
         rec.flush()
         rec.disconnect()

@@ -291,7 +291,7 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
     curves |= {f"{m}/tl_td3/evaluation_{key}": ([e["timesteps"] for e in r["evaluations"]],
                                                 [float(e[key]) for e in r["evaluations"]])
                for m, r in results.items() for key in ("pqr_mse", "completed")}
-    write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training", curves)
+    write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training", curves, timeline="step")
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
                    "train_seconds": r["train_seconds"], "steps_per_s": r["steps_per_s"],
