@@ -29,6 +29,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 ParamsOption = Annotated[Path, typer.Option("--params", help="params.yaml to read.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+TlModelsOption = Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")]
+ReferencesOption = Annotated[Path, typer.Option("--references", help="Folder of references.")]
 AircraftOption = Annotated[str, typer.Option(
     "--aircraft", help="source (f16), or for trim also target, updated_target, jsbsim:<model>.")]
 VtOption = Annotated[float, typer.Option("--vt-fps", help="True airspeed of the trim, ft/s.")]
@@ -378,7 +380,7 @@ def demos_plot_command(
 @_friendly_errors
 def sweep_command(
     params: ParamsOption = Path("params.yaml"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     out_dir: Annotated[Path, typer.Option("--out", help="Parquet lake.")] = Path("data/sweep"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/sweep.json"),
     report: Annotated[Path, typer.Option("--report", help="Markdown table.")] = Path("reports/sweep.md"),
@@ -424,7 +426,7 @@ def eval_command(
     = "source",
     perturb: Annotated[bool, typer.Option("--perturb", help="Start from a seeded perturbed state.")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the perturbation.")] = 0,
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     recordings: Annotated[Path, typer.Option("--recordings", help="Folder of recordings.")] = Path("recordings/eval"),
     params: ParamsOption = Path("params.yaml"),
     as_json: JsonOption = False,
@@ -515,8 +517,8 @@ def bench_tl_command(
 def bench_adapt_command(
     params: ParamsOption = Path("params.yaml"),
     maneuver: Annotated[str, typer.Option("--maneuver", help="split_s or chandelle.")] = "split_s",
-    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    tl_models: TlModelsOption = Path("models/tl"),
+    references: ReferencesOption = Path("data/references"),
     timesteps: Annotated[int, typer.Option("--timesteps", help="Environment steps per row.")] = 20000,
     paper_size_base: Annotated[bool, typer.Option(
         "--paper-size-base", help="Time with an untrained base policy of the paper's size (the paper profile's "
@@ -553,7 +555,7 @@ def bench_adapt_command(
 @_friendly_errors
 def bench_sweep_command(
     params: ParamsOption = Path("params.yaml"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     report: Annotated[Path | None, typer.Option("--report", help="Also write the PQR-MSE grid table here.")] = None,
     as_json: JsonOption = False,
 ) -> None:
@@ -602,7 +604,7 @@ def bench_sweep_command(
 def bc_command(
     params: ParamsOption = Path("params.yaml"),
     lake: Annotated[Path, typer.Option("--lake", help="The sweep's Parquet lake.")] = Path("data/sweep"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     models: Annotated[Path, typer.Option("--models", help="Model directories go here.")] = Path("models/bc"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/bc.json"),
     recording: Annotated[Path, typer.Option("--recording", help="Rerun recording.")] = Path("recordings/bc.rrd"),
@@ -659,7 +661,7 @@ def cdagger_command(
     params: ParamsOption = Path("params.yaml"),
     bc_models: Annotated[Path, typer.Option("--bc-models", help="The bc stage's models.")] = Path("models/bc"),
     lake: Annotated[Path, typer.Option("--lake", help="The sweep's Parquet lake.")] = Path("data/sweep"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     data: Annotated[Path, typer.Option("--data", help="Aggregated data per iteration.")] = Path("data/cdagger"),
     models: Annotated[Path, typer.Option("--models", help="Models per iteration.")] = Path("models/cdagger"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/cdagger.json"),
@@ -698,7 +700,7 @@ def tl_command(
     source_models: Annotated[Path | None, typer.Option(
         "--source-models", help="Source policies (default: models/<tl.source_stage>).")] = None,
     demos: Annotated[Path, typer.Option("--demos", help="Target demonstrations.")] = Path("datasets/demos"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    references: ReferencesOption = Path("data/references"),
     models: Annotated[Path, typer.Option(
         "--models", help="Writes <models>/tl and <models>/tl_scratch.")] = Path("models"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/tl.json"),
@@ -731,8 +733,8 @@ def tl_command(
 @_friendly_errors
 def adapt_command(
     params: ParamsOption = Path("params.yaml"),
-    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    tl_models: TlModelsOption = Path("models/tl"),
+    references: ReferencesOption = Path("data/references"),
     models: Annotated[Path, typer.Option(
         "--models", help="Writes <models>/adapt and <models>/adapt_scratch.")] = Path("models"),
     metrics_out: Annotated[Path, typer.Option("--metrics", help="Metrics JSON.")] = Path("metrics/adapt.json"),
@@ -767,8 +769,8 @@ def adapt_command(
 @_friendly_errors
 def change_sweep_command(
     params: ParamsOption = Path("params.yaml"),
-    tl_models: Annotated[Path, typer.Option("--tl-models", help="The tl stage's policies.")] = Path("models/tl"),
-    references: Annotated[Path, typer.Option("--references", help="Folder of references.")] = Path("data/references"),
+    tl_models: TlModelsOption = Path("models/tl"),
+    references: ReferencesOption = Path("data/references"),
     sizes: Annotated[str, typer.Option(
         "--sizes", help="Comma-separated sizes of the change (0: the target, 1: adapt.aircraft).")]
     = "0,0.25,0.5,0.75,1,1.25,1.5",
