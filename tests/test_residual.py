@@ -412,3 +412,21 @@ def test_the_default_ndi_misses_the_chandelle_on_the_heavier_target_and_doubled_
                                 project.evaluate, (750.0, 15000.0))
     assert not runs[1.0].completed and runs[2.0].completed, {s: r.completion_reasons for s, r in runs.items()}
     assert runs[2.0].metrics["pqr_mse"] < 0.5 * runs[1.0].metrics["pqr_mse"] < 5e-4
+
+
+@pytest.mark.integration
+def test_bench_adapt_runs_the_single_environment_path_beside_a_lever_at_the_same_budget(setup) -> None:  # type: ignore[no-untyped-def]
+    from pilotcore.bench.adapt import LEVERS, bench, lever_configs
+
+    project, out, refs, _, _ = setup
+    project = dataclasses.replace(project, adapt=dataclasses.replace(
+        project.adapt, net_arch=(32, 32), warmup_steps=16, eval_every=48, critic_only_updates=0, threads=1))
+    configs = lever_configs(project.adapt, 96)
+    assert len(configs) == len(LEVERS) + 1 and configs[0][1].n_envs == 1 and configs[0][1].env.c_rl == 0.1
+    assert configs[-1][1] == dataclasses.replace(project.adapt, timesteps=96)  # the last row is params.yaml's
+    result = bench(project, "split_s", out / "tl", refs, 96, only=len(configs) - 1)
+    first, configured = result["rows"]
+    assert first["n_envs"] == 1 and configured["n_envs"] == project.adapt.n_envs
+    assert first["speedup_vs_single_env"] == 1.0
+    assert configured["speedup_vs_single_env"] == pytest.approx(configured["steps_per_s"] / first["steps_per_s"])
+    assert all(np.isfinite(row["pqr_mse"]) and row["timesteps"] == 96 for row in result["rows"])
