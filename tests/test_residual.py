@@ -16,6 +16,7 @@ from gymnasium.utils.env_checker import check_env
 
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
+from pilotcore.bench.adapt import LEVERS, bench, lever_configs
 from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.schema import ObsIndex
@@ -416,8 +417,6 @@ def test_the_default_ndi_misses_the_chandelle_on_the_heavier_target_and_doubled_
 
 @pytest.mark.integration
 def test_bench_adapt_runs_the_single_environment_path_beside_a_lever_at_the_same_budget(setup) -> None:  # type: ignore[no-untyped-def]
-    from pilotcore.bench.adapt import LEVERS, bench, lever_configs
-
     project, out, refs, _, _ = setup
     project = dataclasses.replace(project, adapt=dataclasses.replace(
         project.adapt, net_arch=(32, 32), warmup_steps=16, eval_every=48, critic_only_updates=0, threads=1))

@@ -89,6 +89,13 @@ class ErrorIntegral:
         return self.value[row] / self.scale if self.scale > 0.0 else None
 
 
+def step_reward(errors: FloatArray, dt_s: float) -> Any:
+    """The paper's reward ``dt - dt (|dP| + |dQ| + |dR|)`` from the absolute errors (last axis P, Q, R), each
+    capped at :data:`REWARD_ERROR_CAP_RPS` and NaN counted as the cap."""
+    capped = np.minimum(np.nan_to_num(errors, nan=REWARD_ERROR_CAP_RPS), REWARD_ERROR_CAP_RPS)
+    return dt_s - dt_s * np.sum(capped, axis=-1)
+
+
 def end_reason(obs: FloatArray, errors: FloatArray, limit_rps: float) -> str:
     """Why an episode ends after a step ("" when it goes on): a departure, non-finite rates, or a P/Q/R error
     (``errors``: absolute P, Q, R errors in rad/s) above ``limit_rps``."""
@@ -217,8 +224,7 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         reason = end_reason(obs, errors, self.config.pqr_deviation_limit_rps)
         terminated = bool(reason)
         truncated = not terminated and self.k >= self.n_steps
-        reward = float(self.dt - self.dt * np.sum(np.minimum(np.nan_to_num(errors, nan=REWARD_ERROR_CAP_RPS),
-                                                             REWARD_ERROR_CAP_RPS)))
+        reward = float(step_reward(errors, self.dt))
         info = {"dp": float(errors[0]), "dq": float(errors[1]), "dr": float(errors[2]), "reason": reason,
                 "base_command": self.base_command.copy(), "residual": residual, "command": command,
                 "t_s": float(obs[ObsIndex.T_S])}

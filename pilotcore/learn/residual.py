@@ -73,8 +73,9 @@ class AdaptConfig:
     updates_per_step: float = 1.0
     """Gradient steps per environment step (the batch takes ``round(updates_per_step * n_envs)``, at least 1)."""
     eval_every: int = 2000
-    """Every this many steps one deterministic episode is flown on a separate copy of the environment; the
-    residual handed on is the best of these (the zero residual, i.e. the base policy alone, included)."""
+    """Every this many steps the actor is evaluated (by the stage: TL + the residual flown through the evaluator)
+    and the residual handed on is the best of these (the zero residual, i.e. the base policy alone, included);
+    with several environments they also restart together at these steps."""
     critic_only_updates: int = 0
     """Critic updates before the actor's first update (the actor, hence the residual, stays at zero meanwhile)."""
     warmup_steps: int = 1000

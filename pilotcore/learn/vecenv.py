@@ -23,11 +23,11 @@ from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn.env import (
     COMMAND_HIGH,
     COMMAND_LOW,
-    REWARD_ERROR_CAP_RPS,
     EnvConfig,
     ErrorIntegral,
     end_reason,
     observation_vector,
+    step_reward,
 )
 
 FloatArray = npt.NDArray[np.float64]
@@ -127,8 +127,7 @@ class ManeuverTrackingVecEnv(VecEnv):
         if self.sync_every and self.steps % self.sync_every == 0:
             truncated = ~terminated
         dones = terminated | truncated
-        rewards = self.dt - self.dt * np.sum(np.minimum(np.nan_to_num(errors, nan=REWARD_ERROR_CAP_RPS),
-                                                        REWARD_ERROR_CAP_RPS), axis=1)
+        rewards = step_reward(errors, self.dt)
         final = self._observe(obs)
         infos: list[dict[str, Any]] = [
             {"dp": float(errors[i, 0]), "dq": float(errors[i, 1]), "dr": float(errors[i, 2]), "reason": reasons[i],
