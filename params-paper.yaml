@@ -30,8 +30,6 @@ cdagger:
   iterations: 3
   epochs_per_iteration: 3
   max_train_windows: 8000
-  held_out: [[625.0, 10700.0], [725.0, 13500.0], [775.0, 16500.0], [875.0, 19300.0], [675.0, 18000.0],
-             [825.0, 12000.0]]
 
 tl:
   # From scratch the whole 1.1 M-parameter model trains (about 1 s per epoch of the one demo): 60 epochs.

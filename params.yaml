@@ -52,11 +52,11 @@ sim:
   dt_s: 0.01
 
 sweep:
-  # Quick profile: 3 x 2 trims. The paper's grid is vt 600..900 step 50 by 8 altitudes 10,000..20,000 ft
-  # (params-paper.yaml).
+  # Quick profile: 3 x 3 trims spanning the paper's envelope sparsely. The paper's grid is vt 600..900 step 50
+  # by 8 altitudes 10,000..20,000 ft (params-paper.yaml).
   grid:
-    vt_fps: [700.0, 750.0, 800.0]
-    h_ft: [12500.0, 15000.0]
+    vt_fps: [600.0, 750.0, 900.0]
+    h_ft: [10000.0, 15000.0, 20000.0]
   maneuvers: [split_s, chandelle]
   demo_vt_fps: 750.0
   demo_h_ft: 15000.0
@@ -77,6 +77,14 @@ ndi:
 evaluate:
   sample_dt_s: 0.05
   pqr_deviation_limit_rps: 1.0
+  # Every learned policy is also flown where it never trained: seeded random trims inside the paper's envelope,
+  # and (on the source) starts at the demo trim with alpha +-2 deg, bank +-10 deg, P/Q/R +-0.1 rad/s perturbed.
+  # The seed is the evaluation's own: every stage and every training seed is judged from the same starts.
+  envelope_vt_fps: [600.0, 900.0]
+  envelope_h_ft: [10000.0, 20000.0]
+  off_grid_trims: 8
+  perturbed_starts: 8
+  seed: 2027
 
 bench:
   batch_sizes: [1, 64, 1024, 4096, 16384]
@@ -133,8 +141,6 @@ cdagger:
   # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).
   dagger_beta: 0.5
   seed: 0
-  # Off-grid trims no rollout trains on (inside the grid's span): the envelope is judged there too.
-  held_out: [[725.0, 13500.0], [775.0, 14000.0], [720.0, 14500.0], [780.0, 13000.0]]
   stable:
     alpha_min_deg: -15.0
     alpha_max_deg: 30.0

@@ -51,9 +51,10 @@ def run_maneuver(params: Path, maneuver: str, bc_models: Path, lake: Path, refer
                                   models, method=method, out_recordings=recordings, run_step=_iteration_task)
     logger = get_run_logger()
     for h in result["history"]:
-        logger.info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, grid completion %.0f %%, held-out %.0f %%",
-                    method, maneuver, h["iteration"], h["pqr_mse"], 100 * h["completion_rate"],
-                    100 * h.get("held_out_completion_rate", float("nan")))
+        logger.info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, completion: grid %.0f %%, off-grid %.0f %%, "
+                    "perturbed %.0f %%", method, maneuver, h["iteration"], h["pqr_mse"], 100 * h["completion_rate"],
+                    100 * h.get("off_grid_completion_rate", float("nan")),
+                    100 * h.get("perturbed_completion_rate", float("nan")))
     return result
 
 

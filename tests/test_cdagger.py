@@ -66,8 +66,8 @@ TINY_OVERRIDES = {
     "sweep": {"grid": {"vt_fps": [700.0, 750.0], "h_ft": [15000.0]}, "chunks": 1, "maneuvers": ["chandelle"]},
     "bc": {"architecture": {"window": 20, "encoder_hidden": 16, "encoder_layers": 1, "decoder_hidden": 8,
                             "head_hidden": [16]}, "epochs": 2, "threads": 1},
-    "cdagger": {"iterations": 2, "epochs_per_iteration": 2, "gain_candidates": [0.2, 1.0], "epsilon_pqr_rps": 1e-6,
-                "held_out": [[725.0, 15000.0]]},
+    "cdagger": {"iterations": 2, "epochs_per_iteration": 2, "gain_candidates": [0.2, 1.0], "epsilon_pqr_rps": 1e-6},
+    "evaluate": {"off_grid_trims": 1, "perturbed_starts": 2},
 }
 
 
@@ -151,13 +151,21 @@ def test_stale_partition_files_do_not_leak_into_a_resumed_run(setup, straight, t
 
 
 @pytest.mark.integration
-def test_held_out_trims_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
+def test_off_grid_trims_and_perturbed_starts_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
+    from pilotcore.evaluate.coverage import off_grid_points
+    from pilotcore.evaluate.rollout import RolloutConfig
+
     root, result = straight
     final = result["history"][-1]
-    assert [row[:2] for row in final["envelope"]] == [[750.0, 15000.0], [700.0, 15000.0], [725.0, 15000.0]]
-    assert "held_out_completion_rate" in final
+    (vt, h), = off_grid_points(RolloutConfig(off_grid_trims=1, perturbed_starts=2))
+    assert 600.0 <= vt <= 900.0 and 10000.0 <= h <= 20000.0
+    assert [row[:2] + row[4:] for row in final["envelope"]] == [[750.0, 15000.0, False], [700.0, 15000.0, False],
+                                                                 [vt, h, True]]
+    assert set(final["perturbed"]) >= {"completion_rate", "margin_min"} and "off_grid_completion_rate" in final
+    assert set(final["margin_min"]) == {"heading_deg", "exit_bank_deg", "altitude_ft", "airspeed_fps", "alpha_deg",
+                                        "climb_ft"}
     trained_on = {p.stem for p in (root / "data").rglob("*.parquet")}
-    assert trained_on and not any("vt725" in name for name in trained_on)
+    assert trained_on and not any(f"vt{vt:g}" in name or "perturbed" in name or "off" in name for name in trained_on)
 
 
 @pytest.mark.integration
@@ -221,9 +229,9 @@ def test_worker_process_and_flow_process_train_the_same_weights(setup, tmp_path:
     _, out, refs = setup
     raw = yaml.safe_load((out / "params.yaml").read_text())
     raw["bc"]["threads"] = 2
-    # 2 grid + 8 held-out trims: the learner is evaluated on 10 aircraft at once, a batch whose LSTM output on
+    # 2 grid + 8 off-grid trims: the learner is evaluated on 10 aircraft at once, a batch whose LSTM output on
     # two threads differs from one thread's in the 8th digit (measured; 1-4 and 36 aircraft do not).
-    raw["cdagger"]["held_out"] = [[vt, h] for vt in (705.0, 715.0, 725.0, 735.0) for h in (14900.0, 15100.0)]
+    raw["evaluate"] = {**raw.get("evaluate", {}), "off_grid_trims": 8, "perturbed_starts": 0}
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(raw))
     monkeypatch.delenv("PILOT_WORKERS", raising=False)

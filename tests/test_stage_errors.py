@@ -65,7 +65,8 @@ def test_report_refuses_a_missing_metrics_folder(tmp_path: Path) -> None:
     ("aircraft", {"updated_target": {"cg_aft_in": 40.0}}, "aircraft.updated_target.cg_aft_in: must be within +-24"),
     ("tl", {"epochs": 0}, "tl.epochs: must be >= 1"),
     ("tl", {"weight_sweep": [0.1, 2.0]}, "tl.weight_sweep: fractions must be in [0, 1]"),
-    ("cdagger", {"held_out": [[725.0]]}, "cdagger.held_out[0]: expected [vt_fps, h_ft]"),
+    ("evaluate", {"envelope_vt_fps": [900.0, 600.0]}, "evaluate.envelope_vt_fps: expected [low, high]"),
+    ("evaluate", {"off_grid_trims": -1}, "evaluate.off_grid_trims: must be in [0, 256]"),
     ("cdagger", {"dagger_beta": 1.5}, "cdagger.dagger_beta: must be in (0, 1)"),
 ])
 def test_learning_params_are_checked(repo_root: Path, tmp_path: Path, section: str, change: dict,  # type: ignore[type-arg]

@@ -113,10 +113,10 @@ def plot_envelope(points: list[tuple[float, float]], pqr_mse: list[float], compl
     return out
 
 
-def plot_envelope_comparison(panels: dict[str, list[list[Any]]], held_out: list[tuple[float, float]], title: str,
-                             out: Path) -> Path:
-    """Side-by-side envelope maps (one panel per policy): each trim a marker coloured by PQR-MSE (log scale),
-    a dot where the maneuver was completed, a cross where not; held-out (never trained on) trims outlined."""
+def plot_envelope_comparison(panels: dict[str, list[list[Any]]], title: str, out: Path) -> Path:
+    """Side-by-side envelope maps (one panel per policy; rows vt, h, PQR-MSE, completed, off-grid): each trim a
+    marker coloured by PQR-MSE (log scale), a dot where the maneuver was completed, a cross where not; off-grid
+    (never trained on) trims outlined."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,14 +127,13 @@ def plot_envelope_comparison(panels: dict[str, list[list[Any]]], held_out: list[
     norm = LogNorm(vmin=min(values), vmax=max(max(values), min(values) * 1.01)) if values else None
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.5), constrained_layout=True,
                              sharey=True, squeeze=False)
-    held = {(float(v), float(h)) for v, h in held_out}
     scatter = None
     for ax, (name, rows) in zip(axes[0], panels.items(), strict=True):
         for completed in (True, False):
             picked = [r for r in rows if bool(r[3]) is completed]
             if not picked:
                 continue
-            edges = ["black" if (float(r[0]), float(r[1])) in held else "none" for r in picked]
+            edges = ["black" if len(r) > 4 and r[4] else "none" for r in picked]
             scatter = ax.scatter([r[0] for r in picked], [r[1] for r in picked], c=[r[2] for r in picked],
                                  norm=norm, cmap="viridis", s=260 if completed else 200,
                                  marker="o" if completed else "X", edgecolors=edges, linewidths=2)
@@ -145,7 +144,7 @@ def plot_envelope_comparison(panels: dict[str, list[list[Any]]], held_out: list[
     axes[0][0].set_ylabel("trim altitude (ft)")
     if scatter is not None:
         fig.colorbar(scatter, ax=axes[0].tolist(), label="PQR-MSE (rad²/s²)")
-    fig.suptitle(f"{title}  (● completed, ✖ not; black outline: held-out trim)")
+    fig.suptitle(f"{title}  (● completed, ✖ not; black outline: off-grid trim)")
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png", dpi=80)
     plt.close(fig)

@@ -18,7 +18,7 @@ from pilotcore.aircraft.envelope import departed, departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.control.ndi import NDIController
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
-from pilotcore.maneuvers import Maneuver, assess
+from pilotcore.maneuvers import MARGINS, Assessment, Maneuver, assess, margins
 
 FloatArray = npt.NDArray[np.float64]
 ROLLOUT_EXTRA_COLUMNS = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda")
@@ -32,6 +32,16 @@ class RolloutConfig:
     sample_dt_s: float = 0.05
     pqr_deviation_limit_rps: float = 1.0
     """A rollout is terminated when |P - P_ref|, |Q - Q_ref| or |R - R_ref| exceeds this."""
+    envelope_vt_fps: tuple[float, float] = (600.0, 900.0)
+    envelope_h_ft: tuple[float, float] = (10000.0, 20000.0)
+    """The envelope a pilot model is judged over (the paper's): off-grid trims are drawn inside it."""
+    off_grid_trims: int = 8
+    """Seeded random trims inside the envelope, flown beside the grid by every evaluation; none is trained on."""
+    perturbed_starts: int = 8
+    """Starts at the demo trim with a seeded random perturbation of alpha, bank and the body rates (source only)."""
+    seed: int = 2027
+    """Seeds the off-grid trims and the perturbations: fixed, so every stage and every training seed is judged
+    from the same starts."""
 
 
 class Controller(Protocol):
@@ -54,6 +64,10 @@ class Rollout:
     completed: bool
     completion_reasons: tuple[str, ...]
     metrics: dict[str, float] = field(default_factory=dict)
+    assessment: Assessment | None = None
+    """The criterion's quantities (heading change, exit bank, ...) of what was flown, also when it failed."""
+    margins: dict[str, float] = field(default_factory=dict)
+    """:func:`pilotcore.maneuvers.margins` of the flight: how far inside each test it ended."""
 
     @property
     def duration_s(self) -> float:
@@ -123,7 +137,8 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         why = tuple(verdict.reasons) if verdict else ("no samples",)
         out.append(Rollout(rollout_ids[i], float(table[0, ObsIndex.VT_FPS]) if len(table) else float(trims[i, 1]),
                            float(table[0, ObsIndex.H_FT]) if len(table) else float(trims[i, 12]),
-                           table, reasons[i], completed, why, tracking_metrics(table)))
+                           table, reasons[i], completed, why, tracking_metrics(table), verdict,
+                           margins(maneuver.criterion, verdict) if verdict else {}))
     return out
 
 
@@ -212,18 +227,26 @@ def fly_point(aircraft: Aircraft, controller: Controller, reference: FloatArray,
     """One rollout of ``controller`` from the trim ``point``: :func:`evaluate_points` for a single point."""
     return evaluate_points(aircraft, controller, reference, maneuver, config, [point])[0]
 
-def envelope_summary(rollouts: list[Rollout]) -> dict[str, float]:
-    """Completion rate and the PQR-MSE median and max over a grid of rollouts (every stage's envelope summary)."""
+def envelope_summary(rollouts: list[Rollout]) -> dict[str, Any]:
+    """Completion rate, the PQR-MSE median and max, and the smallest margin of each test of the criterion over
+    a set of rollouts (every stage's envelope summary)."""
     pqr = np.array([r.metrics["pqr_mse"] for r in rollouts if len(r.table)])
     return {"completion_rate": float(np.mean([r.completed for r in rollouts])) if rollouts else 0.0,
             "pqr_mse_median": float(np.median(pqr)) if pqr.size else float("nan"),
-            "pqr_mse_max": float(np.max(pqr)) if pqr.size else float("nan")}
+            "pqr_mse_max": float(np.max(pqr)) if pqr.size else float("nan"),
+            "margin_min": {name: min((r.margins.get(name, float("nan")) for r in rollouts), default=float("nan"))
+                           for name in MARGINS}}
 
 
 def eval_record(rollout: Rollout, maneuver: str, aircraft: str, policy: str, recording: str) -> dict[str, Any]:
     """The ``pilot eval --json`` object for one rollout."""
+    a = rollout.assessment
+    flown = {} if a is None else {
+        "heading_change_deg": a.heading_change_deg, "exit_bank_deg": a.exit_bank_deg,
+        "altitude_change_ft": a.altitude_change_ft, "min_altitude_ft": a.min_altitude_ft,
+        "min_airspeed_fps": a.min_airspeed_fps, "alpha_min_deg": a.alpha_min_deg, "alpha_max_deg": a.alpha_max_deg}
     return {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": rollout.vt_fps,
             "h_ft": rollout.h_ft, **rollout.metrics, "completed": rollout.completed,
             "terminated_reason": rollout.terminated_reason or None,
             "completion_reasons": list(rollout.completion_reasons), "duration_s": rollout.duration_s,
-            "recording": recording}
+            "flown": flown, "margins": dict(rollout.margins), "recording": recording}

@@ -31,15 +31,8 @@ from pilotcore.aircraft.interface import Aircraft
 from pilotcore.control.ndi import NDIConfig
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import ConfigError
-from pilotcore.evaluate.rollout import (
-    NDIPolicy,
-    RolloutConfig,
-    WindowPolicyController,
-    envelope_summary,
-    eval_record,
-    evaluate_points,
-    fly_reference,
-)
+from pilotcore.evaluate.coverage import coverage_record, fly_sets
+from pilotcore.evaluate.rollout import NDIPolicy, RolloutConfig, WindowPolicyController, eval_record, fly_reference
 from pilotcore.learn.bc import BCConfig, TorchPolicy, fit, make_windows, split_rollouts
 from pilotcore.units import DEG_PER_RAD
 
@@ -86,15 +79,10 @@ class CDaggerConfig:
     max_train_windows: int = 0
     """Retraining uses at most this many windows of the aggregate, drawn afresh (seeded) each iteration, so an
     iteration's cost stays flat as the data grow; 0: all of them."""
-    held_out: tuple[tuple[float, ...], ...] = ()
-    """Off-grid (vt ft/s, h ft) trims that no rollout trains on: the learner's envelope is also judged there."""
     seed: int = 0
     """Seeds DAgger's expert/learner draws."""
 
     def validate(self, where: str) -> None:
-        for i, point in enumerate(self.held_out):
-            if len(point) != 2:
-                raise ConfigError(f"{where}.held_out[{i}]: expected [vt_fps, h_ft], got {list(point)}")
         if not 0.0 < self.dagger_beta < 1.0:
             raise ConfigError(f"{where}.dagger_beta: must be in (0, 1), got {self.dagger_beta!r}")
 
@@ -220,21 +208,16 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
 
 def evaluate_alone(settings: Settings, model: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]]) -> tuple[dict[str, Any], list[Any]]:
-    """The learner alone at 750/15,000 (first point), over ``points`` (the grid) and over the held-out trims:
-    the paper's table, the envelope summary, and per point (vt, h, PQR-MSE, completed) for the envelope map."""
-
-    held_out = [(float(p[0]), float(p[1])) for p in settings.cdagger.held_out]
-    runs = evaluate_points(make_aircraft("source", settings.fleet),
-                           WindowPolicyController(TorchPolicy(model), settings.evaluate.sample_dt_s),
-                           reference, maneuver, settings.evaluate, [*points, *held_out])
-    grid, off = runs[: len(points)], runs[len(points) :]
-    record = {**eval_record(grid[0], maneuver.id, "source", "cdagger", ""), **envelope_summary(grid),
-              "envelope": [[r.vt_fps, r.h_ft, r.metrics["pqr_mse"], r.completed] for r in runs]}
-    if off:
-        summary = envelope_summary(off)
-        record |= {"held_out_completion_rate": summary["completion_rate"],
-                   "held_out_pqr_mse_median": summary["pqr_mse_median"]}
-    return record, runs
+    """The learner alone at 750/15,000 (first point), over ``points`` (the grid), the off-grid trims and the
+    perturbed starts (:mod:`pilotcore.evaluate.coverage`): the paper's table, the summary per set, and per trim
+    (vt, h, PQR-MSE, completed, off-grid) for the envelope map."""
+    sets = fly_sets(make_aircraft("source", settings.fleet),
+                    WindowPolicyController(TorchPolicy(model), settings.evaluate.sample_dt_s),
+                    reference, maneuver, settings.evaluate, points, points[0])
+    record = {**eval_record(sets["grid"][0], maneuver.id, "source", "cdagger", ""), **coverage_record(sets),
+              "envelope": [[r.vt_fps, r.h_ft, r.metrics["pqr_mse"], r.completed, name == "off_grid"]
+                           for name in ("grid", "off_grid") for r in sets[name]]}
+    return record, [r for runs in sets.values() for r in runs]
 
 
 def run_iteration(settings: Settings, maneuver: Any, model: Any, reference: FloatArray, data: dict[str, FloatArray],

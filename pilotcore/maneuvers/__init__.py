@@ -132,6 +132,26 @@ class Assessment:
     altitude_change_ft: float
     min_altitude_ft: float
     min_airspeed_fps: float
+    alpha_min_deg: float = 0.0
+    alpha_max_deg: float = 0.0
+
+
+MARGINS = ("heading_deg", "exit_bank_deg", "altitude_ft", "airspeed_fps", "alpha_deg", "climb_ft")
+"""What :func:`margins` reports, one per test of the criterion."""
+
+
+def margins(criterion: Criterion, a: Assessment) -> dict[str, float]:
+    """How far inside each test of the criterion a flight ended, in the test's unit: positive inside, negative
+    outside (the criterion holds when every margin is positive). ``climb_ft`` is the altitude gained (chandelle)
+    or lost (split-S), 0 for either."""
+    lo, hi = criterion.alpha_range_deg
+    climb = {True: a.altitude_change_ft, False: -a.altitude_change_ft, None: 0.0}[criterion.climb]
+    return {"heading_deg": criterion.heading_tolerance_deg - abs(a.heading_change_deg - criterion.heading_change_deg),
+            "exit_bank_deg": criterion.exit_bank_within_deg - abs(a.exit_bank_deg),
+            "altitude_ft": a.min_altitude_ft - criterion.min_altitude_ft,
+            "airspeed_fps": a.min_airspeed_fps - criterion.min_airspeed_fps,
+            "alpha_deg": min(a.alpha_min_deg - lo, hi - a.alpha_max_deg),
+            "climb_ft": climb}
 
 
 def assess(maneuver: Maneuver, table: FloatArray) -> Assessment:
@@ -162,5 +182,6 @@ def assess(maneuver: Maneuver, table: FloatArray) -> Assessment:
     if crit.climb is False and dh >= 0.0:
         reasons.append(f"ended {dh:.0f} ft higher, a descent was wanted")
     return Assessment(not reasons, tuple(reasons), heading, exit_bank, dh,
-                      float(table[:, ObsIndex.H_FT].min()), float(table[:, ObsIndex.VT_FPS].min()))
+                      float(table[:, ObsIndex.H_FT].min()), float(table[:, ObsIndex.VT_FPS].min()),
+                      float(alpha.min()), float(alpha.max()))
 

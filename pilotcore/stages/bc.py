@@ -10,7 +10,8 @@ from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.data.io import write_json
 from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
-from pilotcore.evaluate.rollout import NDIPolicy, WindowPolicyController, envelope_summary, eval_record, evaluate_points
+from pilotcore.evaluate.coverage import coverage_record, fly_sets
+from pilotcore.evaluate.rollout import NDIPolicy, WindowPolicyController, eval_record, evaluate_points
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.bc import TorchPolicy, train_policy
 from pilotcore.learn.policy import save_model
@@ -21,7 +22,8 @@ from pilotcore.record import write_recording
 def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_path: Path,
               recording: Path, reports: Path = Path("reports/bc"),
               checkpoints: Path = checkpoint_store.CHECKPOINT_ROOT / "bc") -> dict[str, Any]:
-    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000 and over the grid.
+    """Stage ``bc``: one policy per maneuver; each evaluated beside the NDI at 750/15,000, over the grid, the
+    off-grid trims and the perturbed starts.
 
     Training checkpoints every epoch under ``checkpoints`` (removed once every output is written), so a
     killed stage resumes its training where it stopped.
@@ -35,13 +37,15 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
         reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver_id))
         grid = list(project.sweep.grid.points())
         points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
-        bc_runs = evaluate_points(make_aircraft("source", project.fleet), WindowPolicyController(
-            TorchPolicy(model), project.evaluate.sample_dt_s), reference, maneuver, project.evaluate, points)
+        sets = fly_sets(make_aircraft("source", project.fleet), WindowPolicyController(
+            TorchPolicy(model), project.evaluate.sample_dt_s), reference, maneuver, project.evaluate, points,
+            points[0])
+        bc_runs = sets["grid"]
         ndi_runs = evaluate_points(make_aircraft("source", project.fleet), NDIPolicy(project.ndi), reference, maneuver,
                                    project.evaluate, points[:1])
         metrics[maneuver_id] = {
             "bc": {**eval_record(bc_runs[0], maneuver_id, "source", "bc", str(recording)),
-                   **envelope_summary(bc_runs)},
+                   **coverage_record(sets)},
             "ndi": eval_record(ndi_runs[0], maneuver_id, "source", "ndi", str(recording)),
         }
         plot_trajectories({"BC": bc_runs[0].table, "NDI expert (reference replicated)": ndi_runs[0].table},

@@ -195,24 +195,26 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, method: str,
 
 
     reports = Path(reports)
-    held_out = [(float(p[0]), float(p[1])) for p in project.cdagger.held_out]
     name = "C-DAgger" if method == "cdagger" else "DAgger"
     lines = [f"# {name} on the source, learner alone at 750 ft/s / 15,000 ft (MSE rad²/s²)", "",
-             "Grid: completion over the training trims; held-out: over `cdagger.held_out`, never trained on.", ""]
+             "Grid: completion over the training trims; off-grid: over `evaluate.off_grid_trims` random trims of "
+             "the envelope; perturbed: over `evaluate.perturbed_starts` perturbed starts at the demo trim. No "
+             "rollout of the last two is ever trained on.", ""]
     for maneuver, result in results.items():
         history, final = result["history"], result["final"]
         plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
-                                 held_out, f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
-        lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | held-out |"
-                  " c_g | Lambda/samples | aggregate |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                                 f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
+        lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | off-grid |"
+                  " perturbed | c_g | Lambda/samples | aggregate |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for h in history:
             row = "bc" if h["iteration"] == 0 else f"it{h['iteration']}"
             published = paper.CDAGGER.get(maneuver, {}).get(row, {}).get("pqr_mse") if method == "cdagger" else None
-            held = h.get("held_out_completion_rate")
+            off, perturbed = h.get("off_grid_completion_rate"), h.get("perturbed_completion_rate")
             lines.append(
                 f"| {row} | {h['p_mse']:.4g} | {h['q_mse']:.4g} | {h['r_mse']:.4g} | {h['pqr_mse']:.4g} | "
                 f"{published if published is not None else '—'} | {'yes' if h['completed'] else 'no'} | "
-                f"{100 * h['completion_rate']:.0f} % | {'—' if held is None else f'{100 * held:.0f} %'} | "
+                f"{100 * h['completion_rate']:.0f} % | {'—' if off is None else f'{100 * off:.0f} %'} | "
+                f"{'—' if perturbed is None else f'{100 * perturbed:.0f} %'} | "
                 f"{h.get('gain') if h.get('gain') is not None else '—'} | "
                 f"{h.get('lambda_fraction', float('nan')):.2f} | {h.get('aggregate_samples', '—')} |")
         lines += ["", f"Handed on: iteration {final['iteration']} (best grid completion, then lowest PQR-MSE).", ""]

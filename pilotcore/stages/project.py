@@ -213,6 +213,13 @@ def _evaluate(raw: Any) -> RolloutConfig:
         raise ConfigError(f"evaluate.pqr_deviation_limit_rps: must be > 0, got {config.pqr_deviation_limit_rps!r}")
     if not 0.005 <= config.sample_dt_s <= 0.2:
         raise ConfigError(f"evaluate.sample_dt_s: must be in [0.005, 0.2] s, got {config.sample_dt_s!r}")
+    for name in ("envelope_vt_fps", "envelope_h_ft"):
+        span = getattr(config, name)
+        if len(span) != 2 or not span[0] < span[1]:
+            raise ConfigError(f"evaluate.{name}: expected [low, high] with low < high, got {list(span)}")
+    for name in ("off_grid_trims", "perturbed_starts"):
+        if not 0 <= getattr(config, name) <= 256:
+            raise ConfigError(f"evaluate.{name}: must be in [0, 256], got {getattr(config, name)!r}")
     return config
 
 

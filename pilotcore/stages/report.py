@@ -36,8 +36,8 @@ def _yes(value: Any) -> str:
 
 def cdagger_table(cd: dict[str, Any]) -> list[str]:
     lines = ["### C-DAgger on the source (learner alone at 750 ft/s / 15,000 ft; MSE rad²/s²)", "",
-             "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | grid completion | held-out completion |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | completion: grid | off-grid | perturbed |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in cd.items():
         last = [n for n in rows if n.startswith("it")][-1]
         shown = [n for n in ("bc", "it1", "it2", last, "final") if n in rows]
@@ -47,22 +47,26 @@ def cdagger_table(cd: dict[str, Any]) -> list[str]:
             published = paper.CDAGGER.get(maneuver, {}).get(name, {}).get("pqr_mse")
             lines.append(f"| {maneuver} | {label} | {_f(row['p_mse'])} | {_f(row['q_mse'])} | {_f(row['r_mse'])} | "
                          f"{_f(row['pqr_mse'])} | {_f(published)} | {_yes(row['completed'])} | "
-                         f"{_pct(row.get('completion_rate'))} | {_pct(row.get('held_out_completion_rate'))} |")
+                         f"{_coverage_cells(row)} |")
     return [*lines, ""]
+
+
+def _coverage_cells(row: dict[str, Any], sets: tuple[str, ...] = ("", "off_grid_", "perturbed_")) -> str:
+    """Completion over the grid, the off-grid trims and the perturbed starts of one evaluation record."""
+    return " | ".join(_pct(row.get(f"{name}completion_rate")) for name in sets)
 
 
 def dagger_comparison(cd: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     lines = ["### C-DAgger vs plain DAgger (same trims, iterations and labelling; the selected iteration)", "",
              "| maneuver | method | selected iteration | expert labels (aggregate samples) | PQR at 750/15,000 | "
-             "completes | grid completion | held-out completion |", "|---|---|---|---|---|---|---|---|"]
+             "completes | completion: grid | off-grid | perturbed |", "|---|---|---|---|---|---|---|---|---|"]
     for maneuver in cd:
         for method, rows in (("C-DAgger", cd.get(maneuver)), ("DAgger", dagger.get(maneuver))):
             if not rows:
                 continue
             row = rows.get("final") or rows[list(rows)[-1]]
             lines.append(f"| {maneuver} | {method} | {row.get('iteration', 0)} | {row.get('aggregate_samples', '—')} "
-                         f"| {_f(row['pqr_mse'])} | {_yes(row['completed'])} | {_pct(row.get('completion_rate'))} | "
-                         f"{_pct(row.get('held_out_completion_rate'))} |")
+                         f"| {_f(row['pqr_mse'])} | {_yes(row['completed'])} | {_coverage_cells(row)} |")
     return [*lines, ""]
 
 
@@ -73,15 +77,15 @@ def _mse_cells(row: dict[str, Any]) -> str:
 
 def tl_table(tl: dict[str, Any]) -> list[str]:
     lines = ["### Transfer learning to the target from one demo (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
-             "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes | completion: grid | off-grid |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in tl.items():
         for name in ("zero_shot", "scratch", "tl"):
             row = rows.get(name)
             if row:
                 published = paper.TRANSFER[maneuver]["pqr_mse"] if name == "tl" else None
                 lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | {_f(published)} | "
-                             f"{_yes(row['completed'])} |")
+                             f"{_yes(row['completed'])} | {_coverage_cells(row, ('', 'off_grid_'))} |")
     lines += ["", "TL on heavier targets (weight added as a fraction of the gross weight, inertias alike; +20 % is "
               "the weight part of the updated target's change):", "",
               "| maneuver | " + " | ".join(f"+{w} %" for w in (0, 10, 20, 30, 40)) + " |",

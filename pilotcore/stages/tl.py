@@ -17,6 +17,7 @@ from pilotcore.data.io import atomic_path, write_json
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.figures import plot_trajectories
+from pilotcore.evaluate.coverage import coverage_record, fly_sets
 from pilotcore.evaluate.rollout import WindowPolicyController, eval_record, fly_point
 from pilotcore.learn.bc import TorchPolicy, fit, normaliser
 from pilotcore.learn.cores import torch_threads
@@ -78,6 +79,11 @@ def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos:
     runs = {name: _evaluate(target, m, reference, maneuver, project, point)
             for name, m in (("zero_shot", source), ("scratch", scratch), ("tl", tl))}
     rows = {name: eval_record(r, maneuver_id, "target", name, "") for name, r in runs.items()}
+    grid = list(project.sweep.grid.points())
+    for name, m in (("zero_shot", source), ("tl", tl)):  # over the envelope: the grid and the off-grid trims
+        controller = WindowPolicyController(TorchPolicy(m), project.evaluate.sample_dt_s)
+        rows[name] |= coverage_record(fly_sets(target, controller, reference, maneuver, project.evaluate, grid,
+                                               point, perturbed=False))
 
     generalisation = []
     for other in sorted(demos.glob(f"{maneuver_id}_vt*.parquet")):
@@ -129,12 +135,16 @@ def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
                   f"{paper.TRANSFER_PARAMETERS['total']:,}) on {s['demo']['samples']} samples in "
                   f"{s['fine_tune_seconds']:.1f} s ({s['fine_tune_epochs']} epochs); from scratch "
                   f"{s['scratch_seconds']:.1f} s ({s['scratch_epochs']} epochs).", "",
-                  "| policy | aircraft | P | Q | R | PQR | completed | outcome |", "|---|---|---|---|---|---|---|---|",
+                  "| policy | aircraft | P | Q | R | PQR | completed | grid | off-grid | outcome |",
+                  "|---|---|---|---|---|---|---|---|---|---|",
                   f"| paper TL | target | {published['p_mse']:.4g} | {published['q_mse']:.4g} | "
-                  f"{published['r_mse']:.4g} | {published['pqr_mse']:.4g} | yes | |"]
+                  f"{published['r_mse']:.4g} | {published['pqr_mse']:.4g} | yes | | | |"]
         for row in rows.values():
+            grid, off = row.get("completion_rate"), row.get("off_grid_completion_rate")
             lines.append(f"| {row['policy']} | {row['aircraft']} | {row['p_mse']:.4g} | {row['q_mse']:.4g} | "
                          f"{row['r_mse']:.4g} | {row['pqr_mse']:.4g} | {'yes' if row['completed'] else 'no'} | "
+                         f"{'—' if grid is None else f'{100 * grid:.0f} %'} | "
+                         f"{'—' if off is None else f'{100 * off:.0f} %'} | "
                          f"{row['terminated_reason'] or '; '.join(row['completion_reasons']) or ''} |")
         lines += ["", "Other target trims of the dataset (each with its own demo's reference):", "",
                   "| policy | trim | PQR | completed |", "|---|---|---|---|"]
