@@ -10,7 +10,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install pipeline pipeline-paper serve test lint bench clean docs ui
+.PHONY: install pipeline pipeline-paper seeds serve test lint bench clean docs ui
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
@@ -32,6 +32,13 @@ pipeline-paper: install
 	dvc pull --quiet datasets.dvc
 	set -f; infra/with-prefect-server dvc exp run --temp --name paper-$$(date +%Y%m%d-%H%M%S) \
 	  $$(pilot profile params-paper.yaml)
+
+# The quick profile over SEEDS as DVC experiments seed-<n> (`dvc exp show` lists them; a seed already run on this
+# commit is kept), then the aggregate: reports/seeds.md, reports/seeds.json and the README's seeds block.
+SEEDS ?= 0,1,2
+seeds: install
+	dvc pull --quiet datasets.dvc
+	infra/with-prefect-server pilot seeds --seeds $(SEEDS) --page README.md
 
 # Serve the deployments (retrain-scheduled, watch, readapt-on-change) against the server of PREFECT_API_URL.
 serve: install

@@ -146,7 +146,9 @@ stages:
       - pilotcore/data/schema.py
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/coverage.py
       - pilotcore/evaluate/figures.py
+      - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
       - pilotcore/learn/__init__.py
@@ -210,8 +212,10 @@ stages:
       - pilotcore/data/schema.py
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/coverage.py
       - pilotcore/evaluate/figures.py
       - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
       - pilotcore/learn/__init__.py
@@ -280,8 +284,10 @@ stages:
       - pilotcore/data/schema.py
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/coverage.py
       - pilotcore/evaluate/figures.py
       - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
       - pilotcore/learn/__init__.py
@@ -350,8 +356,10 @@ stages:
       - pilotcore/data/schema.py
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/coverage.py
       - pilotcore/evaluate/figures.py
       - pilotcore/evaluate/paper.py
+      - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
       - pilotcore/learn/__init__.py

@@ -633,16 +633,26 @@ def bc_command(
 def bench_bc_command(
     seconds: Annotated[float, typer.Option("--seconds", help="Seconds per measurement.")] = 5.0,
     quick: Annotated[bool, typer.Option("--quick", help="The quick profile's small network instead.")] = False,
+    batch_sizes: Annotated[str, typer.Option(
+        "--batch-sizes", help="Comma-separated batch sizes for the training-loop rows.")] = "64,256",
+    fit_windows: Annotated[int, typer.Option("--fit-windows", help="Windows of the training-loop epoch.")] = 2048,
     params: ParamsOption = Path("params.yaml"),
     as_json: JsonOption = False,
 ) -> None:
-    """Training windows/s (float32 vs bfloat16 autocast), paper epoch time, inference for 56 aircraft."""
+    """Training windows/s (float32 vs bfloat16 autocast; the training loop per batch size), paper epoch time,
+    inference for 56 aircraft."""
     from pilotcore.bench.bc import bench
     from pilotcore.learn.policy import PolicyArchitecture
     from pilotcore.stages.project import load_params
 
+    try:
+        sizes = tuple(int(b) for b in batch_sizes.split(","))
+    except ValueError:
+        raise PilotcoreError(f"--batch-sizes: expected comma-separated integers, got '{batch_sizes}'") from None
+    if not sizes or min(sizes) < 1 or fit_windows < max(sizes):
+        raise PilotcoreError(f"--batch-sizes/--fit-windows: need sizes >= 1 and at most {fit_windows} windows")
     arch = load_params(params).bc.architecture if quick else PolicyArchitecture()
-    result = bench(arch, seconds)
+    result = bench(arch, seconds, batch_sizes=sizes, fit_windows=fit_windows)
     if as_json:
         _print_json(result)
         return
@@ -650,6 +660,10 @@ def bench_bc_command(
     for name in ("float32", "bfloat16_autocast"):
         row = result[name]
         typer.echo(f"{name:>18}: {row['train_windows_per_s']:,.0f} windows/s, paper epoch {row['paper_epoch_s']:.0f} s")
+    typer.echo(f"training loop (fit), one epoch of {fit_windows} windows:")
+    for name, row in result["fit"].items():
+        typer.echo(f"{name:>18}: {row['windows_per_s']:,.0f} windows/s, {row['vs_float32_batch64']:.2f}x float32 "
+                   "batch 64")
     inference = result["inference_56_aircraft"]
     typer.echo(f"inference, 56 aircraft: {inference['policy_calls_per_s']:,.0f} calls/s; "
                f"peak RSS {result['peak_rss_mb']:.0f} MB")
@@ -871,6 +885,55 @@ def report_command(
         update_page(page, markdown)
     typer.echo(f"wrote {out}" + (f" and the results block of {page}" if page else ""))
 
+
+
+@app.command("seeds")
+@_friendly_errors
+def seeds_command(
+    seeds: Annotated[str, typer.Option("--seeds", help="Comma-separated learning seeds.")] = "0,1,2",
+    settings: Annotated[list[str] | None, typer.Option(
+        "--set", help="A further name=value for every seed's experiment (repeatable).")] = None,
+    report_only: Annotated[bool, typer.Option(
+        "--report-only", help="Aggregate the seeds' experiments already run; run none.")] = False,
+    out: Annotated[Path, typer.Option("--out", help="Markdown report to write (its JSON beside it).")] = Path(
+        "reports/seeds.md"),
+    page: Annotated[Path | None, typer.Option(
+        "--page", help="Also replace the generated seeds block of this page with the claims (README.md).")] = None,
+) -> None:
+    """The quick profile over seeds as DVC experiments (``seed-<n>``, one ``dvc exp run --temp`` each; a seed
+    already run on this commit is kept), then every PQR-MSE and completion aggregated over them."""
+    import datetime
+    import os
+    import platform
+
+    from flows.experiments import run_seeds, seed_metrics
+    from pilotcore.data.io import atomic_path, write_json
+    from pilotcore.stages.report import update_page
+    from pilotcore.stages.seeds import aggregate, seeds_markdown
+
+    try:
+        wanted = [int(s) for s in seeds.split(",") if s.strip()]
+    except ValueError:
+        raise PilotcoreError(f"--seeds: expected comma-separated integers, got '{seeds}'") from None
+    if not wanted:
+        raise PilotcoreError("--seeds: no seed given")
+    ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()))
+    runs = seed_metrics(seeds=wanted)
+    markdown = seeds_markdown(runs)
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
+    walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in ran if r["ran"])
+    header = [f"# Results over seeds ({datetime.date.today().isoformat()})", "",
+              f"`pilot seeds --seeds {seeds}` (`make seeds`) on {cpu or 'this machine'}, {os.cpu_count()} cores"
+              + (f"; runs this time: {walls}" if walls else "") + ". Learned numbers hold for this CPU type and "
+              "thread count; another CPU rounds floats differently and gives other numbers.", ""]
+    with atomic_path(out) as tmp:
+        tmp.write_text("\n".join([*header, markdown]))
+    write_json({"seeds": wanted, "runs": ran, "aggregate": aggregate(runs)}, out.with_suffix(".json"))
+    if page is not None:
+        update_page(page, seeds_markdown(runs, claims_only=True), block="seeds")
+    typer.echo(markdown)
+    typer.echo(f"wrote {out} and {out.with_suffix('.json')}" + (f" and the seeds block of {page}" if page else ""))
 
 
 

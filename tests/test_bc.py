@@ -232,3 +232,13 @@ def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> Non
     model, card = bc.train_policy(lake[0], "split_s", dataclasses.replace(_config(), epochs=1))
     assert {p.device.type for p in model.parameters()} == {"cpu"}
     assert card["training"]["device"] == str(bc.training_device())
+
+
+def test_bench_bc_measures_the_training_loop_per_batch_size() -> None:
+    from pilotcore.bench.bc import bench
+
+    result = bench(TINY, 0.05, threads=1, batch_sizes=(16, 32), fit_windows=64)
+    assert set(result["fit"]) == {"float32_batch16", "bfloat16_batch16", "float32_batch32", "bfloat16_batch32"}
+    assert result["fit"]["float32_batch16"]["vs_float32_batch64"] == 1.0  # no batch 64 row: the first is the base
+    assert all(row["windows_per_s"] > 0.0 for row in result["fit"].values())
+    assert result["float32"]["train_windows_per_s"] > 0.0 and result["peak_rss_mb"] > 0.0

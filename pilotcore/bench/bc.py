@@ -8,13 +8,39 @@ from typing import Any
 import numpy as np
 import torch
 
-from pilotcore.learn.bc import _loss
+from pilotcore.learn.bc import BCConfig, Windows, _loss, fit
 from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, PolicyArchitecture, parameter_counts
 
 
-def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2) -> dict[str, Any]:
-    """Training windows/s in float32 and bfloat16 autocast, epoch time for the paper's 39,480 windows, and
-    policy inference for a batch of 56 aircraft; all in this process, on random windows of the right shape."""
+def fit_rates(architecture: PolicyArchitecture, windows: int, batch_sizes: tuple[int, ...],
+              threads: int = 2) -> dict[str, Any]:
+    """Windows/s of the pipeline's own training loop (:func:`pilotcore.learn.bc.fit`: batches drawn from the
+    training tensor, Adam, the validation loss after the epoch) for one epoch of ``windows`` random windows, per
+    batch size in float32 and bfloat16 autocast, each against batch 64 in float32 (the quick profile's setting)
+    in the same run."""
+    rng = np.random.default_rng(0)
+    train = Windows(rng.random((windows, architecture.window, N_FEATURES)), rng.random((windows, 4)), [])
+    validation = Windows(train.inputs[: windows // 4], train.targets[: windows // 4], [])
+    rows: dict[str, Any] = {}
+    for batch in batch_sizes:
+        for name, use_bf16 in (("float32", False), ("bfloat16", True)):
+            torch.manual_seed(0)
+            model = CompositeLSTMPolicy(architecture, np.zeros(N_FEATURES), np.ones(N_FEATURES))
+            config = BCConfig(architecture=architecture, epochs=1, batch_size=batch, bf16=use_bf16, threads=threads)
+            result = fit(model, train, validation, config, label=f"bench {name} batch {batch}")
+            rows[f"{name}_batch{batch}"] = {"windows_per_s": result["windows_per_s"], "batch_size": batch,
+                                            "bf16": use_bf16}
+    base = rows.get("float32_batch64", next(iter(rows.values())))["windows_per_s"]
+    for row in rows.values():
+        row["vs_float32_batch64"] = row["windows_per_s"] / base
+    return rows
+
+
+def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2,
+          batch_sizes: tuple[int, ...] = (64, 256), fit_windows: int = 2048) -> dict[str, Any]:
+    """Training windows/s in float32 and bfloat16 autocast (one optimiser step on a fixed batch of 64), epoch
+    time for the paper's 39,480 windows, the training loop itself per batch size (:func:`fit_rates`), and policy
+    inference for a batch of 56 aircraft; all in this process, on random windows of the right shape."""
     import resource
 
     torch.set_num_threads(threads)
@@ -43,6 +69,7 @@ def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2) ->
             calls += 1
     rows["inference_56_aircraft"] = {"policy_calls_per_s": calls / (time.perf_counter() - start),
                                      "aircraft_decisions_per_s": 56 * calls / (time.perf_counter() - start)}
+    rows["fit"] = fit_rates(architecture, fit_windows, batch_sizes, threads)
     rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     rows["speedup_bf16_vs_float32"] = (rows["bfloat16_autocast"]["train_windows_per_s"]
                                        / rows["float32"]["train_windows_per_s"])

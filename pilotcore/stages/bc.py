@@ -9,8 +9,8 @@ from typing import Any
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.data.io import write_json
-from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
+from pilotcore.evaluate.figures import plot_envelope, plot_trajectories
 from pilotcore.evaluate.rollout import NDIPolicy, WindowPolicyController, eval_record, evaluate_points
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn.bc import TorchPolicy, train_policy

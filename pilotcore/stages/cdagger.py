@@ -205,7 +205,7 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, method: str,
         plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
                                  f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
         lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | off-grid |"
-                  " perturbed | c_g | Lambda/samples | aggregate |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  " perturbed | c_g | Lambda/samples | aggregate |", "|" + "---|" * 13]
         for h in history:
             row = "bc" if h["iteration"] == 0 else f"it{h['iteration']}"
             published = paper.CDAGGER.get(maneuver, {}).get(row, {}).get("pqr_mse") if method == "cdagger" else None

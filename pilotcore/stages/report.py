@@ -14,8 +14,6 @@ from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate import paper
 
-START, END = "<!-- results:start -->", "<!-- results:end -->"
-
 
 def _load(metrics: Path, name: str) -> dict[str, Any]:
     path = metrics / f"{name}.json"
@@ -36,7 +34,8 @@ def _yes(value: Any) -> str:
 
 def cdagger_table(cd: dict[str, Any]) -> list[str]:
     lines = ["### C-DAgger on the source (learner alone at 750 ft/s / 15,000 ft; MSE rad²/s²)", "",
-             "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | completion: grid | off-grid | perturbed |",
+             "| maneuver | policy | P | Q | R | PQR | paper PQR | completes | completion: grid | off-grid | "
+             "perturbed |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in cd.items():
         last = [n for n in rows if n.startswith("it")][-1]
@@ -77,7 +76,8 @@ def _mse_cells(row: dict[str, Any]) -> str:
 
 def tl_table(tl: dict[str, Any]) -> list[str]:
     lines = ["### Transfer learning to the target from one demo (750 ft/s / 15,000 ft; MSE rad²/s²)", "",
-             "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes | completion: grid | off-grid |",
+             "| maneuver | policy | aircraft | P | Q | R | PQR | paper TL PQR | completes | completion: grid | "
+             "off-grid |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for maneuver, rows in tl.items():
         for name in ("zero_shot", "scratch", "tl"):
@@ -150,12 +150,14 @@ def results_markdown(metrics: Path) -> str:
     return "\n".join(lines)
 
 
-def update_page(page: Path, markdown: str) -> None:
-    """Replace the generated results block of ``page`` (atomically); a page without the markers is refused."""
+def update_page(page: Path, markdown: str, block: str = "results") -> None:
+    """Replace the generated block ``<!-- <block>:start -->`` ... ``<!-- <block>:end -->`` of ``page``
+    (atomically); a page without the markers is refused."""
+    start, end = f"<!-- {block}:start -->", f"<!-- {block}:end -->"
     text = page.read_text()
-    if START not in text or END not in text:
-        raise PilotcoreError(f"{page}: no '{START}' ... '{END}' block to fill")
-    head, rest = text.split(START, 1)
-    _, tail = rest.split(END, 1)
+    if start not in text or end not in text:
+        raise PilotcoreError(f"{page}: no '{start}' ... '{end}' block to fill")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
     with atomic_path(page) as tmp:
-        tmp.write_text(f"{head}{START}\n{markdown}\n{END}{tail}")
+        tmp.write_text(f"{head}{start}\n{markdown}\n{end}{tail}")

@@ -16,8 +16,8 @@ from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.io import atomic_path, write_json
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
-from pilotcore.evaluate.figures import plot_trajectories
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
+from pilotcore.evaluate.figures import plot_trajectories
 from pilotcore.evaluate.rollout import WindowPolicyController, eval_record, fly_point
 from pilotcore.learn.bc import TorchPolicy, fit, normaliser
 from pilotcore.learn.cores import torch_threads

@@ -1,0 +1,89 @@
+"""Seeds as DVC experiments: one ``dvc exp run --temp`` per seed, each named ``seed-<n>``, and their metrics
+read back from the experiments' git refs (what ``dvc exp show`` lists).
+
+Every learning seed of ``params.yaml`` (``bc``, ``cdagger``, ``tl``, ``adapt``) is set to the same value; the
+evaluation's seed (``evaluate.seed``) stays, so every seed is judged from the same trims and starts. A seed whose
+experiment already exists on the current commit is not run again: an interrupted sweep resumes with the seeds it
+had not finished.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from pilotcore.errors import PilotcoreError
+
+SEEDED_SECTIONS = ("bc", "cdagger", "tl", "adapt")
+STAGE_METRICS = ("bc", "cdagger", "dagger", "tl", "adapt")
+PREFIX = "seed-"
+
+
+def _git(*args: str, cwd: Path) -> str:
+    result = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=False)
+    if result.returncode:
+        raise PilotcoreError(f"git {' '.join(args)}: {result.stderr.strip() or 'failed'}")
+    return result.stdout
+
+
+def experiment_refs(repo: Path = Path(".")) -> dict[str, str]:
+    """Experiment name -> git ref of every DVC experiment whose baseline is the current commit."""
+    head = _git("rev-parse", "HEAD", cwd=repo).strip()
+    listed = _git("for-each-ref", "--format=%(refname)", f"refs/exps/{head[:2]}/{head[2:]}/", cwd=repo)
+    return {ref.rsplit("/", 1)[1]: ref for ref in listed.split()}
+
+
+def seed_name(seed: int) -> str:
+    return f"{PREFIX}{seed}"
+
+
+def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """``dvc exp run --temp`` for every seed not yet run on this commit, one after another, its output streamed;
+    ``extra``: more ``-S name=value`` settings for every seed. Returns per seed its name, whether it ran, and its
+    wall time."""
+    done = experiment_refs(repo)
+    out = []
+    for i, seed in enumerate(seeds, 1):
+        name = seed_name(seed)
+        if name in done:
+            print(f"[seeds] {i}/{len(seeds)} {name}: already run on this commit, kept", file=sys.stderr, flush=True)
+            out.append({"seed": seed, "experiment": name, "ran": False, "wall_s": 0.0})
+            continue
+        settings = [arg for section in SEEDED_SECTIONS for arg in ("-S", f"{section}.seed={seed}")]
+        settings += [arg for value in extra for arg in ("-S", value)]
+        print(f"[seeds] {i}/{len(seeds)} {name}: dvc exp run --temp", file=sys.stderr, flush=True)
+        start = time.perf_counter()
+        result = subprocess.run([sys.executable, "-m", "dvc", "exp", "run", "--temp", "--name", name, *settings],
+                                cwd=repo, check=False)
+        wall = time.perf_counter() - start
+        if result.returncode:
+            raise PilotcoreError(f"seed {seed}: dvc exp run failed (exit {result.returncode}) after {wall:.0f} s; "
+                                 "the seeds before it are kept, run again to resume")
+        print(f"[seeds] {name}: done in {wall / 60:.1f} min", file=sys.stderr, flush=True)
+        out.append({"seed": seed, "experiment": name, "ran": True, "wall_s": wall})
+    return out
+
+
+def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None) -> dict[int, dict[str, Any]]:
+    """Seed -> {stage: its metrics JSON} of every ``seed-<n>`` experiment on the current commit (only ``seeds``
+    when given; one that is missing is an error naming the command that makes it)."""
+    refs = {int(name[len(PREFIX):]): ref for name, ref in experiment_refs(repo).items()
+            if name.startswith(PREFIX) and name[len(PREFIX):].isdigit()}
+    wanted = sorted(refs) if seeds is None else seeds
+    missing = [s for s in wanted if s not in refs]
+    if missing or not wanted:
+        raise PilotcoreError(f"no experiment for seed(s) {missing or 'any'} on this commit; run `make seeds` "
+                             "(or `pilot seeds --seeds ...`) first")
+    out: dict[int, dict[str, Any]] = {}
+    for seed in wanted:
+        out[seed] = {}
+        for stage in STAGE_METRICS:
+            try:
+                out[seed][stage] = json.loads(_git("show", f"{refs[seed]}:metrics/{stage}.json", cwd=repo))
+            except PilotcoreError:
+                continue  # a stage the pipeline does not have
+    return out
