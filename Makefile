@@ -38,7 +38,7 @@ pipeline-paper: install
 SEEDS ?= 0,1,2
 seeds: install
 	dvc pull --quiet datasets.dvc
-	infra/with-prefect-server pilot seeds --seeds $(SEEDS) --page README.md
+	infra/with-prefect-server pilot seeds --seeds $(SEEDS) --kernels avx2 --page README.md
 
 # Serve the deployments (retrain-scheduled, watch, readapt-on-change) against the server of PREFECT_API_URL.
 serve: install

@@ -134,9 +134,9 @@ cdagger:
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05
   epochs_per_iteration: 20
-  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). 3,000 (and
-  # adapt.timesteps 8,000) keep `make pipeline` under 10 min on 2 cores.
-  max_train_windows: 3000
+  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). On the 3 x 3
+  # grid 6,000 completed the Split-S on more of it than 3,000 in 2 of 2 seeds (docs/results.md#over-seeds).
+  max_train_windows: 6000
   learning_rate: 0.0005
   # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).
   dagger_beta: 0.5

@@ -895,6 +895,9 @@ def seeds_command(
         "--set", help="A further name=value for every seed's experiment (repeatable).")] = None,
     report_only: Annotated[bool, typer.Option(
         "--report-only", help="Aggregate the seeds' experiments already run; run none.")] = False,
+    kernels: Annotated[str, typer.Option(
+        "--kernels", help="Also run the first seed with another CPU's math kernels (avx2), every stage again, "
+        "and report what that moves beside what the seeds move.")] = "",
     out: Annotated[Path, typer.Option("--out", help="Markdown report to write (its JSON beside it).")] = Path(
         "reports/seeds.md"),
     page: Annotated[Path | None, typer.Option(
@@ -909,7 +912,7 @@ def seeds_command(
     from flows.experiments import run_seeds, seed_metrics
     from pilotcore.data.io import atomic_path, write_json
     from pilotcore.stages.report import update_page
-    from pilotcore.stages.seeds import aggregate, seeds_markdown
+    from pilotcore.stages.seeds import aggregate, rounding_table, seeds_markdown
 
     try:
         wanted = [int(s) for s in seeds.split(",") if s.strip()]
@@ -918,18 +921,27 @@ def seeds_command(
     if not wanted:
         raise PilotcoreError("--seeds: no seed given")
     ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()))
-    runs = seed_metrics(seeds=wanted)
+    if kernels and not report_only:
+        ran += run_seeds(wanted[:1], extra=tuple(settings or ()), kernels=kernels)
+    commit, runs = seed_metrics(seeds=wanted)
     markdown = seeds_markdown(runs)
+    if kernels:
+        _, other = seed_metrics(seeds=wanted[:1], kernels=kernels)
+        markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernels} kernels (every stage re-run; what a change of CPU "
+                               "moves, beside what a change of seed moves):", "",
+                               *rounding_table(runs, other, kernels), ""])
     cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                 if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
     walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in ran if r["ran"])
     header = [f"# Results over seeds ({datetime.date.today().isoformat()})", "",
-              f"`pilot seeds --seeds {seeds}` (`make seeds`) on {cpu or 'this machine'}, {os.cpu_count()} cores"
+              f"`pilot seeds --seeds {seeds}` (`make seeds`): the experiments `seed-<n>` of commit {commit[:10]}, "
+              f"on {cpu or 'this machine'}, {os.cpu_count()} cores"
               + (f"; runs this time: {walls}" if walls else "") + ". Learned numbers hold for this CPU type and "
               "thread count; another CPU rounds floats differently and gives other numbers.", ""]
     with atomic_path(out) as tmp:
         tmp.write_text("\n".join([*header, markdown]))
-    write_json({"seeds": wanted, "runs": ran, "aggregate": aggregate(runs)}, out.with_suffix(".json"))
+    write_json({"seeds": wanted, "commit": commit, "runs": ran, "aggregate": aggregate(runs)},
+               out.with_suffix(".json"))
     if page is not None:
         update_page(page, seeds_markdown(runs, claims_only=True), block="seeds")
     typer.echo(markdown)

@@ -10,6 +10,7 @@ had not finished.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -30,25 +31,45 @@ def _git(*args: str, cwd: Path) -> str:
     return result.stdout
 
 
-def experiment_refs(repo: Path = Path(".")) -> dict[str, str]:
-    """Experiment name -> git ref of every DVC experiment whose baseline is the current commit."""
-    head = _git("rev-parse", "HEAD", cwd=repo).strip()
-    listed = _git("for-each-ref", "--format=%(refname)", f"refs/exps/{head[:2]}/{head[2:]}/", cwd=repo)
+def experiment_refs(repo: Path = Path("."), commit: str = "HEAD") -> dict[str, str]:
+    """Experiment name -> git ref of every DVC experiment whose baseline is ``commit``."""
+    sha = _git("rev-parse", commit, cwd=repo).strip()
+    listed = _git("for-each-ref", "--format=%(refname)", f"refs/exps/{sha[:2]}/{sha[2:]}/", cwd=repo)
     return {ref.rsplit("/", 1)[1]: ref for ref in listed.split()}
 
 
-def seed_name(seed: int) -> str:
-    return f"{PREFIX}{seed}"
+def latest_seeded_commit(repo: Path = Path("."), depth: int = 100) -> str | None:
+    """The newest commit of HEAD's history (``depth`` commits back) with ``seed-<n>`` experiments: the seeds
+    stay readable after later commits (documentation, the applied results) until the pipeline is run again."""
+    for sha in _git("rev-list", f"--max-count={depth}", "HEAD", cwd=repo).split():
+        if any(name.startswith(PREFIX) for name in experiment_refs(repo, sha)):
+            return sha
+    return None
 
 
-def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+KERNELS = {"avx2": {"ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "OPENBLAS_CORETYPE": "Haswell"}}
+"""Kernel sets another CPU would run: the math libraries (oneDNN for torch's LSTMs and matrix products, MKL,
+OpenBLAS for numpy) limited to AVX2, as on a CPU without AVX-512 or AMX. They round differently from this
+CPU's own kernels, as another CPU does, so a run with them measures what a change of CPU does to the results."""
+
+
+def seed_name(seed: int, kernels: str = "") -> str:
+    return f"{PREFIX}{seed}" + (f"-{kernels}" if kernels else "")
+
+
+def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] = (),
+              kernels: str = "") -> list[dict[str, Any]]:
     """``dvc exp run --temp`` for every seed not yet run on this commit, one after another, its output streamed;
-    ``extra``: more ``-S name=value`` settings for every seed. Returns per seed its name, whether it ran, and its
-    wall time."""
+    ``extra``: more ``-S name=value`` settings for every seed. ``kernels`` (a key of :data:`KERNELS`): every stage
+    re-run (``--force``) with those math kernels, as experiments ``seed-<n>-<kernels>``. Returns per seed its
+    name, whether it ran, and its wall time."""
+    if kernels and kernels not in KERNELS:
+        raise PilotcoreError(f"--kernels: unknown '{kernels}'; known: {', '.join(KERNELS)}")
+    env = {**os.environ, **KERNELS.get(kernels, {})}
     done = experiment_refs(repo)
     out = []
     for i, seed in enumerate(seeds, 1):
-        name = seed_name(seed)
+        name = seed_name(seed, kernels)
         if name in done:
             print(f"[seeds] {i}/{len(seeds)} {name}: already run on this commit, kept", file=sys.stderr, flush=True)
             out.append({"seed": seed, "experiment": name, "ran": False, "wall_s": 0.0})
@@ -57,8 +78,9 @@ def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] =
         settings += [arg for value in extra for arg in ("-S", value)]
         print(f"[seeds] {i}/{len(seeds)} {name}: dvc exp run --temp", file=sys.stderr, flush=True)
         start = time.perf_counter()
-        result = subprocess.run([sys.executable, "-m", "dvc", "exp", "run", "--temp", "--name", name, *settings],
-                                cwd=repo, check=False)
+        force = ["--force"] if kernels else []
+        result = subprocess.run([sys.executable, "-m", "dvc", "exp", "run", "--temp", *force, "--name", name,
+                                 *settings], cwd=repo, env=env, check=False)
         wall = time.perf_counter() - start
         if result.returncode:
             raise PilotcoreError(f"seed {seed}: dvc exp run failed (exit {result.returncode}) after {wall:.0f} s; "
@@ -68,16 +90,23 @@ def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] =
     return out
 
 
-def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None) -> dict[int, dict[str, Any]]:
-    """Seed -> {stage: its metrics JSON} of every ``seed-<n>`` experiment on the current commit (only ``seeds``
-    when given; one that is missing is an error naming the command that makes it)."""
-    refs = {int(name[len(PREFIX):]): ref for name, ref in experiment_refs(repo).items()
-            if name.startswith(PREFIX) and name[len(PREFIX):].isdigit()}
+def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None,
+                 kernels: str = "") -> tuple[str, dict[int, dict[str, Any]]]:
+    """The commit the seeds ran on (:func:`latest_seeded_commit`) and seed -> {stage: its metrics JSON} of its
+    ``seed-<n>`` experiments (only ``seeds`` when given; one that is missing is an error naming the command that
+    makes it)."""
+    commit = latest_seeded_commit(repo)
+    suffix = f"-{kernels}" if kernels else ""
+    refs = {}
+    for name, ref in (experiment_refs(repo, commit) if commit else {}).items():
+        number = name[len(PREFIX) : len(name) - len(suffix)]
+        if name.startswith(PREFIX) and name.endswith(suffix) and number.isdigit():
+            refs[int(number)] = ref
     wanted = sorted(refs) if seeds is None else seeds
     missing = [s for s in wanted if s not in refs]
     if missing or not wanted:
-        raise PilotcoreError(f"no experiment for seed(s) {missing or 'any'} on this commit; run `make seeds` "
-                             "(or `pilot seeds --seeds ...`) first")
+        raise PilotcoreError(f"no experiment for seed(s) {missing or 'any'}{suffix} on this commit or its parents; run "
+                             "`make seeds` (or `pilot seeds --seeds ...`) first")
     out: dict[int, dict[str, Any]] = {}
     for seed in wanted:
         out[seed] = {}
@@ -86,4 +115,4 @@ def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None) -> dict
                 out[seed][stage] = json.loads(_git("show", f"{refs[seed]}:metrics/{stage}.json", cwd=repo))
             except PilotcoreError:
                 continue  # a stage the pipeline does not have
-    return out
+    return commit or "", out

@@ -62,7 +62,11 @@ def test_seeds_run_as_dvc_experiments_resume_and_aggregate(repo: Path, monkeypat
     assert {"seed-0", "seed-1"} <= names  # what `dvc exp show` lists
     again = run_seeds([0, 1, 2], repo)  # an interrupted sweep resumes: done seeds are kept
     assert [r["ran"] for r in again] == [False, False, True]
-    runs = seed_metrics(repo, [0, 1, 2])
+    (repo / "notes.md").write_text("a later commit: the seeds of its parent are still found\n")
+    _git(repo, "add", "notes.md")
+    _git(repo, "commit", "-qm", "notes")
+    commit, runs = seed_metrics(repo, [0, 1, 2])
+    assert experiment_refs(repo, commit) and not experiment_refs(repo)
     assert [runs[s]["cdagger"]["split_s"]["final"]["pqr_mse"] for s in (0, 1, 2)] == pytest.approx([0.001, 0.002,
                                                                                                      0.003])
     table = aggregate(runs)

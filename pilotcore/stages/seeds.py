@@ -198,3 +198,31 @@ def seeds_markdown(runs: Runs, claims_only: bool = False) -> str:
     if not claims_only:
         lines += ["All stages (C-DAgger and DAgger: the iteration each hands on):", "", *aggregate_table(runs), ""]
     return "\n".join(lines)
+
+
+def rounding_table(runs: Runs, other: Runs, kernels: str) -> list[str]:
+    """Per stage row: seed n on this CPU's kernels and on ``kernels`` (``other``: seed -> metrics), beside the
+    spread over the seeds: whether a change of CPU moves a result more or less than a change of seed does."""
+    lines = [f"| stage / maneuver / policy | seed | PQR-MSE, this CPU's kernels | {kernels} kernels | over the seeds | "
+             f"completes at the demo trim: this CPU / {kernels} / seeds | grid completion: this CPU / {kernels} |",
+             "|---|---|---|---|---|---|---|"]
+    for seed in sorted(set(runs) & set(other)):
+        for stage, rows in ROWS.items():
+            for maneuver in _maneuvers(runs):
+                for row in rows:
+                    here = _get(runs[seed].get(stage, {}), f"{maneuver}.{row}")
+                    there = _get(other[seed].get(stage, {}), f"{maneuver}.{row}")
+                    if not here or not there:
+                        continue
+                    pqr = [float(v) for v in values(runs, stage, f"{maneuver}.{row}.pqr_mse")]
+                    done = values(runs, stage, f"{maneuver}.{row}.completed")
+
+                    def rate(record: dict[str, Any]) -> str:
+                        value = record.get("completion_rate")
+                        return "—" if value is None else f"{100 * value:.0f} %"
+
+                    lines.append(f"| {stage} / {maneuver} / {row} | {seed} | {here['pqr_mse']:.3g} | "
+                                 f"{there['pqr_mse']:.3g} | {_range(pqr)} | "
+                                 f"{'yes' if here['completed'] else 'no'} / {'yes' if there['completed'] else 'no'} "
+                                 f"/ {sum(map(bool, done))} of {len(done)} | {rate(here)} / {rate(there)} |")
+    return lines
