@@ -927,8 +927,8 @@ def seeds_command(
     markdown = seeds_markdown(runs)
     if kernels:
         _, other = seed_metrics(seeds=wanted[:1], kernels=kernels)
-        markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernels} kernels (every stage re-run; what a change of CPU "
-                               "moves, beside what a change of seed moves):", "",
+        markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernels} kernels (every stage re-run; what a "
+                               "change of CPU moves, beside what a change of seed moves):", "",
                                *rounding_table(runs, other, kernels), ""])
     cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                 if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""

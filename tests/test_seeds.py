@@ -75,7 +75,7 @@ def test_seeds_run_as_dvc_experiments_resume_and_aggregate(repo: Path, monkeypat
     assert table["cdagger/split_s/final/grid_margin_min.heading_deg"]["min"] == 1.0
     claims = "\n".join(claims_table(runs))
     assert "| split_s | C-DAgger completes it at the demo trim | 2 of 3 |" in claims
-    assert "| split_s | C-DAgger completes >= 95 % of the grid | 1 of 3 | 50-100 % |" in claims
+    assert "| split_s | C-DAgger completes >= 95 % of the grid | 1 of 3 | 50-100 % | heading +2 (+1 to +3) |" in claims
     assert "seed" in seeds_markdown(runs).lower()
     with pytest.raises(PilotcoreError, match="no experiment for seed"):
         seed_metrics(repo, [7])

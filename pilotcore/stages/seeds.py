@@ -154,11 +154,37 @@ NUMBERS_NOTE = {
 }
 
 
+MARGIN_OF = {
+    "BC completes it at the demo trim": ("bc", "bc.margins"),
+    "C-DAgger completes it at the demo trim": ("cdagger", "final.margins"),
+    "C-DAgger completes >= 95 % of the grid": ("cdagger", "final.grid.margin_min"),
+    "C-DAgger completes >= 90 % of the off-grid trims": ("cdagger", "final.off_grid.margin_min"),
+    "C-DAgger completes >= 90 % of the perturbed starts": ("cdagger", "final.perturbed.margin_min"),
+    "TL completes it on the target at the demo trim": ("tl", "tl.margins"),
+    "TL completes it on the updated target": ("adapt", "tl.margins"),
+    "TL + TD3 completes it on the updated target": ("adapt", "tl_td3.margins"),
+}
+"""Where each completion claim's margins are: at the demo trim, or the smallest over a set of trims."""
+
+
+def margin_cell(runs: Runs, stage: str, path: str) -> str:
+    """The heading and exit-bank margins (deg, positive inside the criterion) as mean (min-max) over the seeds."""
+    found = [m for m in values(runs, stage, path) if isinstance(m, dict)]
+    cells = []
+    for test, label in (("heading_deg", "heading"), ("exit_bank_deg", "bank")):
+        numbers = [float(m[test]) for m in found if test in m and np.isfinite(m[test])]
+        if numbers:
+            s = spread(numbers)
+            cells.append(f"{label} {s['mean']:+.0f} ({s['min']:+.0f} to {s['max']:+.0f})")
+    return ", ".join(cells) or "—"
+
+
 def claims_table(runs: Runs) -> list[str]:
-    """The README's claims, each with the number of seeds in which it holds and its numbers over the seeds
-    (mean (min-max); completion rates as their min-max)."""
+    """The README's claims, each with the number of seeds in which it holds, its numbers over the seeds (mean
+    (min-max); completion rates as their min-max) and, for completions, the heading and exit-bank margins."""
     maneuvers = _maneuvers(runs)
-    lines = [f"| maneuver | claim | holds in | over the {len(runs)} seeds |", "|---|---|---|---|"]
+    lines = [f"| maneuver | claim | holds in | over the {len(runs)} seeds | margins, deg (+ inside) |",
+             "|---|---|---|---|---|"]
     for maneuver in maneuvers:
         for statement, test, numbers in _claims(maneuver):
             verdicts = [v for v in (test(run) for run in runs.values()) if v is not None]
@@ -166,8 +192,10 @@ def claims_table(runs: Runs) -> list[str]:
                 continue
             label = NUMBERS_NOTE.get(statement)
             shown = numbers(runs)
+            where = MARGIN_OF.get(statement)
+            margins = margin_cell(runs, *where) if where else ""
             lines.append(f"| {maneuver} | {statement} | {sum(bool(v) for v in verdicts)} of {len(verdicts)} | "
-                         f"{f'{label}: ' if label else ''}{shown} |")
+                         f"{f'{label}: ' if label else ''}{shown} | {margins} |")
     return lines
 
 
