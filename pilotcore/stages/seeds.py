@@ -193,7 +193,7 @@ def claims_table(runs: Runs) -> list[str]:
             label = NUMBERS_NOTE.get(statement)
             shown = numbers(runs)
             where = MARGIN_OF.get(statement)
-            margins = margin_cell(runs, *where) if where else ""
+            margins = margin_cell(runs, where[0], f"{maneuver}.{where[1]}") if where else ""
             lines.append(f"| {maneuver} | {statement} | {sum(bool(v) for v in verdicts)} of {len(verdicts)} | "
                          f"{f'{label}: ' if label else ''}{shown} | {margins} |")
     return lines
