@@ -134,17 +134,19 @@ cdagger:
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05
   epochs_per_iteration: 20
-  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). On the 3 x 3
-  # grid 6,000 completed the Split-S on more of it than 3,000 in 2 of 2 seeds (docs/results.md#over-seeds).
+  # Retrain on at most this many windows of the aggregate per iteration (fresh seeded draw; 0: all). 6,000 took
+  # the Split-S to every grid, off-grid and perturbed start in 2 of 2 seeds where 3,000 left 12-25 % (measured).
   max_train_windows: 6000
   learning_rate: 0.0005
   # Plain DAgger baseline (stage dagger): the expert flies with probability dagger_beta ** (k - 1).
   dagger_beta: 0.5
   seed: 0
+  # X_stable must hold the expert's own flights over the grid (the stage checks it): at 900 ft/s the Split-S's
+  # inverted push reaches -4.3 g.
   stable:
     alpha_min_deg: -15.0
     alpha_max_deg: 30.0
-    nz_min_g: -4.0
+    nz_min_g: -5.0
     nz_max_g: 9.0
     max_p_rps: 4.0
     max_q_rps: 2.0

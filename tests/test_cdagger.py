@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -18,6 +19,7 @@ from conftest import kill_at_hold
 
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.errors import ConfigError
 from pilotcore.learn import bc, cdagger
 from pilotcore.learn.policy import load_model, save_model
 from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
@@ -290,3 +292,16 @@ def test_a_rerun_shows_the_finished_iterations_as_cached_tasks(setup, tmp_path: 
     assert _files(tmp_path / "data") == before
     table = {a.key: a.data for a in asyncio.run(published())}["cdagger-results"]
     assert table == (tmp_path / "reports" / "cdagger.md").read_text() and "| it2 |" in table
+
+
+@pytest.mark.integration
+def test_a_stable_set_the_expert_itself_leaves_is_refused_before_any_iteration(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """The chandelle pulls 3-4 g: with nz_max_g 2, no gain could ever be feasible; one error names the bound."""
+    project, out, refs = setup
+    narrow = dataclasses.replace(project, cdagger=dataclasses.replace(
+        project.cdagger, stable=dataclasses.replace(project.cdagger.stable, nz_max_g=2.0)))
+    with pytest.raises(ConfigError, match=r"cdagger.stable: the NDI expert itself leaves X_stable on the chandelle "
+                                          r"at 750/15000: nz_max_g \(3\.\d+\)"):
+        cdagger_stage.run_maneuver(narrow, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
+                                   tmp_path / "data", tmp_path / "models")
+    assert not (tmp_path / "models").exists()

@@ -61,6 +61,21 @@ class StableSet:
                 | (np.abs(obs[:, ObsIndex.R_RPS]) > self.max_r_rps) | (obs[:, ObsIndex.H_FT] < self.min_h_ft)
                 | (obs[:, ObsIndex.VT_FPS] < self.min_vt_fps) | ~np.isfinite(obs).all(axis=1))
 
+    def crossed(self, table: FloatArray) -> list[str]:
+        """Which bounds a trajectory (rows in the observation order) crosses, each with its extreme value."""
+        alpha = table[:, ObsIndex.ALPHA_RAD] * DEG_PER_RAD
+        checks = [("alpha_min_deg", alpha.min(), alpha.min() < self.alpha_min_deg),
+                  ("alpha_max_deg", alpha.max(), alpha.max() > self.alpha_max_deg),
+                  ("nz_min_g", table[:, ObsIndex.NZ_G].min(), table[:, ObsIndex.NZ_G].min() < self.nz_min_g),
+                  ("nz_max_g", table[:, ObsIndex.NZ_G].max(), table[:, ObsIndex.NZ_G].max() > self.nz_max_g)]
+        for name, column in (("max_p_rps", ObsIndex.P_RPS), ("max_q_rps", ObsIndex.Q_RPS),
+                             ("max_r_rps", ObsIndex.R_RPS)):
+            peak = np.abs(table[:, column]).max()
+            checks.append((name, peak, peak > getattr(self, name)))
+        checks += [("min_h_ft", table[:, ObsIndex.H_FT].min(), table[:, ObsIndex.H_FT].min() < self.min_h_ft),
+                   ("min_vt_fps", table[:, ObsIndex.VT_FPS].min(), table[:, ObsIndex.VT_FPS].min() < self.min_vt_fps)]
+        return [f"{name} ({value:.3g})" for name, value, bad in checks if bad]
+
 
 @dataclass(frozen=True)
 class CDaggerConfig:
@@ -204,6 +219,18 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
         result.append({"gain": gain, "lambda_sum": lam, "feasible": ok, "rollouts": chunk,
                        "tables": labelled_tables(chunk, mixed.label_log, every, c * n)})
     return {"candidates": result}
+
+
+def expert_outside_stable(settings: Settings, reference: FloatArray, maneuver: Any,
+                          points: list[tuple[float, float]]) -> list[str]:
+    """Where the NDI expert itself leaves X_stable flying ``reference`` from ``points``: at such a trim no gain
+    can be feasible, and C-DAgger would fall back to the most cautious gain at every iteration."""
+    aircraft = make_aircraft("source", settings.fleet)
+    aircraft.reset_to([p[0] for p in points], [p[1] for p in points])
+    runs = fly_reference(aircraft, NDIPolicy(settings.ndi), reference, maneuver, settings.evaluate,
+                         [f"{p[0]:g}/{p[1]:g}" for p in points])
+    return [f"{r.rollout_id}: {', '.join(crossed)}" for r in runs
+            if (crossed := settings.cdagger.stable.crossed(r.table[:, :N_OBSERVATION_COLUMNS]))]
 
 
 def evaluate_alone(settings: Settings, model: Any, reference: FloatArray, maneuver: Any,

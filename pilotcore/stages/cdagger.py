@@ -19,10 +19,18 @@ from pilotcore.closure import code_hash
 from pilotcore.data.demos import demo_table
 from pilotcore.data.io import atomic_path, write_parquet
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS
+from pilotcore.errors import ConfigError
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.figures import plot_envelope_comparison
 from pilotcore.learn.bc import load_rollouts
-from pilotcore.learn.cdagger import LABEL_COLUMNS, METHODS, Settings, evaluate_alone, run_iteration
+from pilotcore.learn.cdagger import (
+    LABEL_COLUMNS,
+    METHODS,
+    Settings,
+    evaluate_alone,
+    expert_outside_stable,
+    run_iteration,
+)
 from pilotcore.learn.policy import load_model, save_model
 from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.record import write_recording
@@ -71,6 +79,10 @@ class Iterations:
         self.data = load_rollouts(Path(lake), maneuver_id)
         grid = list(project.sweep.grid.points())
         self.points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
+        outside = expert_outside_stable(self.settings, self.reference, self.maneuver, self.points)
+        if outside:
+            raise ConfigError(f"cdagger.stable: the NDI expert itself leaves X_stable on the {maneuver_id} at "
+                              f"{'; '.join(outside)}; no gain could ever be feasible there. Widen those bounds")
         self.parent = self.card["weights_sha256"]
         self.last = 0
         """The last iteration whose state this object holds."""
