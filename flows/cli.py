@@ -934,7 +934,8 @@ def seeds_command(
                 if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
     walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in ran if r["ran"])
     header = [f"# Results over seeds ({datetime.date.today().isoformat()})", "",
-              f"`pilot seeds --seeds {seeds}` (`make seeds`): the experiments `seed-<n>` of commit {commit[:10]}, "
+              f"`pilot seeds --seeds {seeds}{f' --kernels {kernels}' if kernels else ''}` (`make seeds`): the "
+              f"experiments `seed-<n>` of commit {commit[:10]}, "
               f"on {cpu or 'this machine'}, {os.cpu_count()} cores"
               + (f"; runs this time: {walls}" if walls else "") + ". Learned numbers hold for this CPU type and "
               "thread count; another CPU rounds floats differently and gives other numbers.", ""]
