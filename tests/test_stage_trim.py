@@ -39,7 +39,7 @@ def test_dvc_repro_trim_stage(repo_root: Path, tmp_path: Path) -> None:
     assert meta["grid"] == grid and meta["aircraft_params_hash"] == "a3e8c400f27446aa"
     assert "up to date" in run_cmd([dvc, "status", "trim"], work).lower()
 
-    grid["vt_fps"] = [*grid["vt_fps"], 850.0]
+    grid["vt_fps"] = sorted([*grid["vt_fps"], 825.0])  # grid values must increase
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = run_cmd([dvc, "status", "trim"], work)
     assert "sweep.grid" in status and "modified" in status
