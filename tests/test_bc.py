@@ -234,6 +234,7 @@ def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> Non
     assert card["training"]["device"] == str(bc.training_device())
 
 
+@pytest.mark.integration
 def test_bench_bc_measures_the_training_loop_per_batch_size() -> None:
     from pilotcore.bench.bc import bench
 

@@ -79,3 +79,17 @@ def test_seeds_run_as_dvc_experiments_resume_and_aggregate(repo: Path, monkeypat
     assert "seed" in seeds_markdown(runs).lower()
     with pytest.raises(PilotcoreError, match="no experiment for seed"):
         seed_metrics(repo, [7])
+
+
+@pytest.mark.unit
+def test_pilot_seeds_refuses_bad_options_in_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    for args, expected in ((["--seeds", "0,one"], "--seeds: expected comma-separated integers"),
+                           (["--seeds", "0", "--kernels", "avx512"], "--kernels: unknown 'avx512'; known: avx2")):
+        result = CliRunner().invoke(app, ["seeds", *args])
+        assert result.exit_code == 2 and expected in result.stderr and "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())  # nothing run, nothing written
