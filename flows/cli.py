@@ -909,7 +909,7 @@ def seeds_command(
     import os
     import platform
 
-    from flows.experiments import KERNELS, run_seeds, seed_metrics
+    from flows.experiments import run_seeds, seed_metrics
     from pilotcore.data.io import atomic_path, write_json
     from pilotcore.stages.report import update_page
     from pilotcore.stages.seeds import aggregate, rounding_table, seeds_markdown
@@ -920,11 +920,7 @@ def seeds_command(
         raise PilotcoreError(f"--seeds: expected comma-separated integers, got '{seeds}'") from None
     if not wanted:
         raise PilotcoreError("--seeds: no seed given")
-    if kernels and kernels not in KERNELS:
-        raise PilotcoreError(f"--kernels: unknown '{kernels}'; known: {', '.join(KERNELS)}")
-    ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()))
-    if kernels and not report_only:
-        ran += run_seeds(wanted[:1], extra=tuple(settings or ()), kernels=kernels)
+    ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()), kernels=kernels)
     commit, runs = seed_metrics(seeds=wanted)
     markdown = seeds_markdown(runs)
     if kernels:

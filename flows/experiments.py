@@ -41,10 +41,13 @@ def experiment_refs(repo: Path = Path("."), commit: str = "HEAD") -> dict[str, s
 def latest_seeded_commit(repo: Path = Path("."), depth: int = 100) -> str | None:
     """The newest commit of HEAD's history (``depth`` commits back) with ``seed-<n>`` experiments: the seeds
     stay readable after later commits (documentation, the applied results) until the pipeline is run again."""
-    for sha in _git("rev-list", f"--max-count={depth}", "HEAD", cwd=repo).split():
-        if any(name.startswith(PREFIX) for name in experiment_refs(repo, sha)):
-            return sha
-    return None
+    seeded = set()
+    for ref in _git("for-each-ref", "--format=%(refname)", "refs/exps/", cwd=repo).split():
+        parts = ref.split("/")  # refs/exps/<sha[:2]>/<sha[2:]>/<name>
+        if len(parts) == 5 and parts[4].startswith(PREFIX):
+            seeded.add(parts[2] + parts[3])
+    return next((sha for sha in _git("rev-list", f"--max-count={depth}", "HEAD", cwd=repo).split()
+                 if sha in seeded), None)
 
 
 KERNELS = {"avx2": {"ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "OPENBLAS_CORETYPE": "Haswell"}}
@@ -60,25 +63,26 @@ def seed_name(seed: int, kernels: str = "") -> str:
 def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] = (),
               kernels: str = "") -> list[dict[str, Any]]:
     """``dvc exp run --temp`` for every seed not yet run on this commit, one after another, its output streamed;
-    ``extra``: more ``-S name=value`` settings for every seed. ``kernels`` (a key of :data:`KERNELS`): every stage
-    re-run (``--force``) with those math kernels, as experiments ``seed-<n>-<kernels>``. Returns per seed its
-    name, whether it ran, and its wall time."""
+    ``extra``: more ``-S name=value`` settings for every seed. ``kernels`` (a key of :data:`KERNELS`): then the
+    first seed again with every stage re-run (``--force``) on those math kernels, as ``seed-<n>-<kernels>``.
+    Returns per run its name, whether it ran, and its wall time."""
     if kernels and kernels not in KERNELS:
         raise PilotcoreError(f"--kernels: unknown '{kernels}'; known: {', '.join(KERNELS)}")
-    env = {**os.environ, **KERNELS.get(kernels, {})}
+    runs = [(seed, "") for seed in seeds] + ([(seeds[0], kernels)] if kernels and seeds else [])
     done = experiment_refs(repo)
     out = []
-    for i, seed in enumerate(seeds, 1):
-        name = seed_name(seed, kernels)
+    for i, (seed, kernel_set) in enumerate(runs, 1):
+        env = {**os.environ, **KERNELS.get(kernel_set, {})}
+        name = seed_name(seed, kernel_set)
         if name in done:
-            print(f"[seeds] {i}/{len(seeds)} {name}: already run on this commit, kept", file=sys.stderr, flush=True)
+            print(f"[seeds] {i}/{len(runs)} {name}: already run on this commit, kept", file=sys.stderr, flush=True)
             out.append({"seed": seed, "experiment": name, "ran": False, "wall_s": 0.0})
             continue
         settings = [arg for section in SEEDED_SECTIONS for arg in ("-S", f"{section}.seed={seed}")]
         settings += [arg for value in extra for arg in ("-S", value)]
-        print(f"[seeds] {i}/{len(seeds)} {name}: dvc exp run --temp", file=sys.stderr, flush=True)
+        print(f"[seeds] {i}/{len(runs)} {name}: dvc exp run --temp", file=sys.stderr, flush=True)
         start = time.perf_counter()
-        force = ["--force"] if kernels else []
+        force = ["--force"] if kernel_set else []
         result = subprocess.run([sys.executable, "-m", "dvc", "exp", "run", "--temp", *force, "--name", name,
                                  *settings], cwd=repo, env=env, check=False)
         wall = time.perf_counter() - start

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from flows.cli import app
 from pilotcore import maneuvers
+from pilotcore.bench.bc import bench
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import PilotcoreError
@@ -236,8 +237,6 @@ def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> Non
 
 @pytest.mark.integration
 def test_bench_bc_measures_the_training_loop_per_batch_size() -> None:
-    from pilotcore.bench.bc import bench
-
     result = bench(TINY, 0.05, threads=1, batch_sizes=(16, 32), fit_windows=64)
     assert set(result["fit"]) == {"float32_batch16", "bfloat16_batch16", "float32_batch32", "bfloat16_batch32"}
     assert result["fit"]["float32_batch16"]["vs_float32_batch64"] == 1.0  # no batch 64 row: the first is the base

@@ -20,6 +20,8 @@ from conftest import kill_at_hold
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import ConfigError
+from pilotcore.evaluate.coverage import off_grid_points
+from pilotcore.evaluate.rollout import RolloutConfig
 from pilotcore.learn import bc, cdagger
 from pilotcore.learn.policy import load_model, save_model
 from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
@@ -154,9 +156,6 @@ def test_stale_partition_files_do_not_leak_into_a_resumed_run(setup, straight, t
 
 @pytest.mark.integration
 def test_off_grid_trims_and_perturbed_starts_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
-    from pilotcore.evaluate.coverage import off_grid_points
-    from pilotcore.evaluate.rollout import RolloutConfig
-
     root, result = straight
     final = result["history"][-1]
     (vt, h), = off_grid_points(RolloutConfig(off_grid_trims=1, perturbed_starts=2))

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from typer.testing import CliRunner
 
+from flows.cli import app
 from flows.experiments import experiment_refs, run_seeds, seed_metrics
 from pilotcore.errors import PilotcoreError
 from pilotcore.stages.seeds import aggregate, claims_table, seeds_markdown
@@ -83,10 +85,6 @@ def test_seeds_run_as_dvc_experiments_resume_and_aggregate(repo: Path, monkeypat
 
 @pytest.mark.unit
 def test_pilot_seeds_refuses_bad_options_in_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from typer.testing import CliRunner
-
-    from flows.cli import app
-
     monkeypatch.chdir(tmp_path)
     for args, expected in ((["--seeds", "0,one"], "--seeds: expected comma-separated integers"),
                            (["--seeds", "0", "--kernels", "avx512"], "--kernels: unknown 'avx512'; known: avx2")):

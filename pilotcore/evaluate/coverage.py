@@ -16,8 +16,15 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.aircraft.interface import Aircraft
-from pilotcore.evaluate.perturb import perturb_start
-from pilotcore.evaluate.rollout import Controller, Rollout, RolloutConfig, envelope_summary, fly_reference
+from pilotcore.evaluate.perturb import perturb_start, settable
+from pilotcore.evaluate.rollout import (
+    Controller,
+    Rollout,
+    RolloutConfig,
+    envelope_summary,
+    evaluate_points,
+    fly_reference,
+)
 from pilotcore.maneuvers import Maneuver
 
 FloatArray = npt.NDArray[np.float64]
@@ -32,21 +39,12 @@ def off_grid_points(config: RolloutConfig) -> list[tuple[float, float]]:
     return [(float(round(v)), float(round(a, -1))) for v, a in zip(vt, h, strict=True)]
 
 
-def settable(aircraft: Aircraft) -> bool:
-    """Whether perturbed starts can be flown: the aircraft's state must be settable (the source model)."""
-    return hasattr(aircraft, "reset_states")
-
-
 def fly_sets(aircraft: Aircraft, controller: Controller, reference: FloatArray, maneuver: Maneuver,
              config: RolloutConfig, grid: list[tuple[float, float]], demo_trim: tuple[float, float],
              perturbed: bool = True) -> dict[str, list[Rollout]]:
     """The grid and the off-grid trims in one batch, then the perturbed starts (where :func:`settable`, and
     ``perturbed``) in a second; rollouts per set of :data:`SETS`."""
-    off = off_grid_points(config)
-    points = [*grid, *off]
-    aircraft.reset_to([p[0] for p in points], [p[1] for p in points])
-    ids = [f"{maneuver.id}-vt{v:g}-h{a:g}" for v, a in grid] + [f"{maneuver.id}-off-vt{v:g}-h{a:g}" for v, a in off]
-    runs = fly_reference(aircraft, controller, reference, maneuver, config, ids)
+    runs = evaluate_points(aircraft, controller, reference, maneuver, config, [*grid, *off_grid_points(config)])
     out = {"grid": runs[: len(grid)], "off_grid": runs[len(grid) :], "perturbed": []}
     if perturbed and config.perturbed_starts and settable(aircraft):
         n = config.perturbed_starts

@@ -13,10 +13,15 @@ ALPHA_DEG, PHI_DEG, RATES_RPS = 2.0, 10.0, 0.1
 """Uniform perturbation half-widths: angle of attack, bank, each body rate."""
 
 
+def settable(plane: Any) -> bool:
+    """Whether a start can be perturbed: the aircraft's state must be settable (the source model)."""
+    return hasattr(plane, "reset_states")
+
+
 def perturb_start(plane: Any, seed: int) -> None:
     """Perturb a reset source aircraft in place: alpha +-2 deg, phi +-10 deg, P, Q, R +-0.1 rad/s, drawn from
     ``seed``; the commands stay the trim's. A black-box target's state cannot be set, so it is refused."""
-    if not hasattr(plane, "reset_states"):
+    if not settable(plane):
         raise PilotcoreError("--perturb: only the source model's initial state can be set directly")
     rng = np.random.default_rng(seed)
     x = plane.state

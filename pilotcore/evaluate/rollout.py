@@ -8,7 +8,7 @@ flown samples and PQR-MSE, their mean (the paper's table: Split-S BC 0.2402, 0.1
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -241,10 +241,7 @@ def envelope_summary(rollouts: list[Rollout]) -> dict[str, Any]:
 def eval_record(rollout: Rollout, maneuver: str, aircraft: str, policy: str, recording: str) -> dict[str, Any]:
     """The ``pilot eval --json`` object for one rollout."""
     a = rollout.assessment
-    flown = {} if a is None else {
-        "heading_change_deg": a.heading_change_deg, "exit_bank_deg": a.exit_bank_deg,
-        "altitude_change_ft": a.altitude_change_ft, "min_altitude_ft": a.min_altitude_ft,
-        "min_airspeed_fps": a.min_airspeed_fps, "alpha_min_deg": a.alpha_min_deg, "alpha_max_deg": a.alpha_max_deg}
+    flown = {} if a is None else {k: v for k, v in asdict(a).items() if k not in ("completed", "reasons")}
     return {"maneuver": maneuver, "aircraft": aircraft, "policy": policy, "vt_fps": rollout.vt_fps,
             "h_ft": rollout.h_ft, **rollout.metrics, "completed": rollout.completed,
             "terminated_reason": rollout.terminated_reason or None,

@@ -53,28 +53,33 @@ class StableSet:
     min_h_ft: float = 1000.0
     min_vt_fps: float = 250.0
 
-    def violated(self, obs: FloatArray) -> npt.NDArray[np.bool_]:
+    def _bounds(self, obs: FloatArray) -> list[tuple[str, FloatArray, npt.NDArray[np.bool_]]]:
+        """Per bound: its name, the quantity it bounds per row, and the rows beyond it."""
         alpha = obs[:, ObsIndex.ALPHA_RAD] * DEG_PER_RAD
-        return np.asarray((alpha < self.alpha_min_deg) | (alpha > self.alpha_max_deg)
-                | (obs[:, ObsIndex.NZ_G] < self.nz_min_g) | (obs[:, ObsIndex.NZ_G] > self.nz_max_g)
-                | (np.abs(obs[:, ObsIndex.P_RPS]) > self.max_p_rps) | (np.abs(obs[:, ObsIndex.Q_RPS]) > self.max_q_rps)
-                | (np.abs(obs[:, ObsIndex.R_RPS]) > self.max_r_rps) | (obs[:, ObsIndex.H_FT] < self.min_h_ft)
-                | (obs[:, ObsIndex.VT_FPS] < self.min_vt_fps) | ~np.isfinite(obs).all(axis=1))
+        nz, h, vt = obs[:, ObsIndex.NZ_G], obs[:, ObsIndex.H_FT], obs[:, ObsIndex.VT_FPS]
+        rates = {name: np.abs(obs[:, column]) for name, column in
+                 (("max_p_rps", ObsIndex.P_RPS), ("max_q_rps", ObsIndex.Q_RPS), ("max_r_rps", ObsIndex.R_RPS))}
+        return [("alpha_min_deg", alpha, alpha < self.alpha_min_deg),
+                ("alpha_max_deg", alpha, alpha > self.alpha_max_deg),
+                ("nz_min_g", nz, nz < self.nz_min_g), ("nz_max_g", nz, nz > self.nz_max_g),
+                *((name, rate, rate > getattr(self, name)) for name, rate in rates.items()),
+                ("min_h_ft", h, h < self.min_h_ft), ("min_vt_fps", vt, vt < self.min_vt_fps)]
+
+    def violated(self, obs: FloatArray) -> npt.NDArray[np.bool_]:
+        """Per row: outside X_stable (any bound crossed, or a state not finite)."""
+        outside = np.asarray(~np.isfinite(obs).all(axis=1))
+        for _, _, beyond in self._bounds(obs):
+            outside |= beyond
+        return outside
 
     def crossed(self, table: FloatArray) -> list[str]:
         """Which bounds a trajectory (rows in the observation order) crosses, each with its extreme value."""
-        alpha = table[:, ObsIndex.ALPHA_RAD] * DEG_PER_RAD
-        checks = [("alpha_min_deg", alpha.min(), alpha.min() < self.alpha_min_deg),
-                  ("alpha_max_deg", alpha.max(), alpha.max() > self.alpha_max_deg),
-                  ("nz_min_g", table[:, ObsIndex.NZ_G].min(), table[:, ObsIndex.NZ_G].min() < self.nz_min_g),
-                  ("nz_max_g", table[:, ObsIndex.NZ_G].max(), table[:, ObsIndex.NZ_G].max() > self.nz_max_g)]
-        for name, column in (("max_p_rps", ObsIndex.P_RPS), ("max_q_rps", ObsIndex.Q_RPS),
-                             ("max_r_rps", ObsIndex.R_RPS)):
-            peak = np.abs(table[:, column]).max()
-            checks.append((name, peak, peak > getattr(self, name)))
-        checks += [("min_h_ft", table[:, ObsIndex.H_FT].min(), table[:, ObsIndex.H_FT].min() < self.min_h_ft),
-                   ("min_vt_fps", table[:, ObsIndex.VT_FPS].min(), table[:, ObsIndex.VT_FPS].min() < self.min_vt_fps)]
-        return [f"{name} ({value:.3g})" for name, value, bad in checks if bad]
+        out = ["not finite"] if not np.isfinite(table).all() else []
+        for name, value, beyond in self._bounds(table):
+            if beyond.any():
+                extreme = value.min() if name.startswith(("min_", "alpha_min", "nz_min")) else value.max()
+                out.append(f"{name} ({extreme:.3g})")
+        return out
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,9 @@ class Iterations:
         self.data = load_rollouts(Path(lake), maneuver_id)
         grid = list(project.sweep.grid.points())
         self.points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
-        outside = expert_outside_stable(self.settings, self.reference, self.maneuver, self.points)
+        # Only C-DAgger's gain search uses X_stable; plain DAgger never tests it.
+        outside = expert_outside_stable(self.settings, self.reference, self.maneuver, self.points) \
+            if method == "cdagger" else []
         if outside:
             raise ConfigError(f"cdagger.stable: the NDI expert itself leaves X_stable on the {maneuver_id} at "
                               f"{'; '.join(outside)}; no gain could ever be feasible there. Widen those bounds")

@@ -7,7 +7,7 @@ Input: seed -> {stage: that seed's metrics JSON} (``flows.experiments.seed_metri
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -80,11 +80,23 @@ def _range(numbers: list[float], digits: int = 3, percent: bool = False) -> str:
     return f"{s['mean']:.{digits}g} ({s['min']:.{digits}g}-{s['max']:.{digits}g})"
 
 
-Claim = tuple[str, Callable[[dict[str, Any]], bool | None], Callable[[Runs], str]]
+class Claim(NamedTuple):
+    """One claim of the README for one maneuver."""
+
+    statement: str
+    test: Callable[[dict[str, Any]], bool | None]
+    """Whether it holds in one seed's metrics (None: that seed has no such result)."""
+    numbers: Callable[[Runs], str]
+    """The numbers shown beside it, over the seeds."""
+    label: str = ""
+    """What the numbers are, where the statement does not say."""
+    margins: str = ""
+    """``stage:path`` (below the maneuver) of the criterion margins of a completion claim: at the demo trim, or
+    the smallest over a set of trims."""
 
 
 def _claims(maneuver: str) -> list[Claim]:
-    """(statement, test of one seed's metrics, the numbers shown beside it) for one maneuver."""
+    """The README's claims for one maneuver."""
     m = maneuver
     cd_paper, tl_paper = paper.CDAGGER[m]["it2"]["pqr_mse"], paper.TRANSFER[m]["pqr_mse"]
 
@@ -117,54 +129,35 @@ def _claims(maneuver: str) -> list[Claim]:
         return None if ratio is None else ratio <= 1.5
 
     return [
-        ("BC completes it at the demo trim", at("bc", "bc.completed"), nums("bc", "bc.pqr_mse")),
-        (f"C-DAgger's PQR-MSE at the demo trim is at or below the paper's {cd_paper:g}",
-         le(at("cdagger", "final.pqr_mse"), cd_paper), nums("cdagger", "final.pqr_mse")),
-        ("C-DAgger completes it at the demo trim", at("cdagger", "final.completed"),
-         nums("cdagger", "final.pqr_mse")),
-        ("C-DAgger completes >= 95 % of the grid", ge(at("cdagger", "final.completion_rate"), 0.95),
-         nums("cdagger", "final.completion_rate", True)),
-        ("C-DAgger completes >= 90 % of the off-grid trims", ge(at("cdagger", "final.off_grid_completion_rate"), 0.9),
-         nums("cdagger", "final.off_grid_completion_rate", True)),
-        ("C-DAgger completes >= 90 % of the perturbed starts",
-         ge(at("cdagger", "final.perturbed_completion_rate"), 0.9),
-         nums("cdagger", "final.perturbed_completion_rate", True)),
-        ("C-DAgger is ahead of plain DAgger (grid + off-grid completion, then PQR-MSE)", ahead,
-         both(nums("dagger", "final.completion_rate", True), nums("dagger", "final.off_grid_completion_rate", True))),
-        (f"TL's PQR-MSE on the target is at or below the paper's {tl_paper:g}", le(at("tl", "tl.pqr_mse"), tl_paper),
-         nums("tl", "tl.pqr_mse")),
-        ("TL completes it on the target at the demo trim", at("tl", "tl.completed"),
-         both(nums("tl", "tl.completion_rate", True), nums("tl", "tl.off_grid_completion_rate", True))),
-        ("TL completes it on the updated target", at("adapt", "tl.completed"), nums("adapt", "tl.pqr_mse")),
-        ("TL + TD3 completes it on the updated target", at("adapt", "tl_td3.completed"),
-         nums("adapt", "tl_td3.pqr_mse")),
-        ("TL + TD3 on the updated target within 1.5x TL on the nominal target", td3_within,
-         nums("adapt", "tl_td3_vs_tl_nominal")),
+        Claim("BC completes it at the demo trim", at("bc", "bc.completed"), nums("bc", "bc.pqr_mse"), "BC PQR-MSE",
+              "bc:bc.margins"),
+        Claim(f"C-DAgger's PQR-MSE at the demo trim is at or below the paper's {cd_paper:g}",
+              le(at("cdagger", "final.pqr_mse"), cd_paper), nums("cdagger", "final.pqr_mse")),
+        Claim("C-DAgger completes it at the demo trim", at("cdagger", "final.completed"),
+              nums("cdagger", "final.pqr_mse"), "PQR-MSE", "cdagger:final.margins"),
+        Claim("C-DAgger completes >= 95 % of the grid", ge(at("cdagger", "final.completion_rate"), 0.95),
+              nums("cdagger", "final.completion_rate", True), margins="cdagger:final.grid.margin_min"),
+        Claim("C-DAgger completes >= 90 % of the off-grid trims",
+              ge(at("cdagger", "final.off_grid_completion_rate"), 0.9),
+              nums("cdagger", "final.off_grid_completion_rate", True), margins="cdagger:final.off_grid.margin_min"),
+        Claim("C-DAgger completes >= 90 % of the perturbed starts",
+              ge(at("cdagger", "final.perturbed_completion_rate"), 0.9),
+              nums("cdagger", "final.perturbed_completion_rate", True), margins="cdagger:final.perturbed.margin_min"),
+        Claim("C-DAgger is ahead of plain DAgger (grid + off-grid completion, then PQR-MSE)", ahead,
+              both(nums("dagger", "final.completion_rate", True),
+                   nums("dagger", "final.off_grid_completion_rate", True)), "DAgger grid; off-grid"),
+        Claim(f"TL's PQR-MSE on the target is at or below the paper's {tl_paper:g}",
+              le(at("tl", "tl.pqr_mse"), tl_paper), nums("tl", "tl.pqr_mse")),
+        Claim("TL completes it on the target at the demo trim", at("tl", "tl.completed"),
+              both(nums("tl", "tl.completion_rate", True), nums("tl", "tl.off_grid_completion_rate", True)),
+              "TL grid; off-grid", "tl:tl.margins"),
+        Claim("TL completes it on the updated target", at("adapt", "tl.completed"), nums("adapt", "tl.pqr_mse"),
+              "TL PQR-MSE (updated)", "adapt:tl.margins"),
+        Claim("TL + TD3 completes it on the updated target", at("adapt", "tl_td3.completed"),
+              nums("adapt", "tl_td3.pqr_mse"), "TL + TD3 PQR-MSE", "adapt:tl_td3.margins"),
+        Claim("TL + TD3 on the updated target within 1.5x TL on the nominal target", td3_within,
+              nums("adapt", "tl_td3_vs_tl_nominal"), "ratio"),
     ]
-
-
-NUMBERS_NOTE = {
-    "BC completes it at the demo trim": "BC PQR-MSE",
-    "C-DAgger completes it at the demo trim": "PQR-MSE",
-    "C-DAgger is ahead of plain DAgger (grid + off-grid completion, then PQR-MSE)": "DAgger grid; off-grid",
-    "TL completes it on the target at the demo trim": "TL grid; off-grid",
-    "TL completes it on the updated target": "TL PQR-MSE (updated)",
-    "TL + TD3 completes it on the updated target": "TL + TD3 PQR-MSE",
-    "TL + TD3 on the updated target within 1.5x TL on the nominal target": "ratio",
-}
-
-
-MARGIN_OF = {
-    "BC completes it at the demo trim": ("bc", "bc.margins"),
-    "C-DAgger completes it at the demo trim": ("cdagger", "final.margins"),
-    "C-DAgger completes >= 95 % of the grid": ("cdagger", "final.grid.margin_min"),
-    "C-DAgger completes >= 90 % of the off-grid trims": ("cdagger", "final.off_grid.margin_min"),
-    "C-DAgger completes >= 90 % of the perturbed starts": ("cdagger", "final.perturbed.margin_min"),
-    "TL completes it on the target at the demo trim": ("tl", "tl.margins"),
-    "TL completes it on the updated target": ("adapt", "tl.margins"),
-    "TL + TD3 completes it on the updated target": ("adapt", "tl_td3.margins"),
-}
-"""Where each completion claim's margins are: at the demo trim, or the smallest over a set of trims."""
 
 
 def margin_cell(runs: Runs, stage: str, path: str) -> str:
@@ -175,7 +168,7 @@ def margin_cell(runs: Runs, stage: str, path: str) -> str:
         numbers = [float(m[test]) for m in found if test in m and np.isfinite(m[test])]
         if numbers:
             s = spread(numbers)
-            cells.append(f"{label} {s['mean']:+.0f} ({s['min']:+.0f} to {s['max']:+.0f})")
+            cells.append(f"{label} {round(s['mean']):+d} ({round(s['min']):+d} to {round(s['max']):+d})")
     return ", ".join(cells) or "—"
 
 
@@ -186,16 +179,14 @@ def claims_table(runs: Runs) -> list[str]:
     lines = [f"| maneuver | claim | holds in | over the {len(runs)} seeds | margins, deg (+ inside) |",
              "|---|---|---|---|---|"]
     for maneuver in maneuvers:
-        for statement, test, numbers in _claims(maneuver):
-            verdicts = [v for v in (test(run) for run in runs.values()) if v is not None]
+        for claim in _claims(maneuver):
+            verdicts = [v for v in (claim.test(run) for run in runs.values()) if v is not None]
             if not verdicts:
                 continue
-            label = NUMBERS_NOTE.get(statement)
-            shown = numbers(runs)
-            where = MARGIN_OF.get(statement)
-            margins = margin_cell(runs, where[0], f"{maneuver}.{where[1]}") if where else ""
-            lines.append(f"| {maneuver} | {statement} | {sum(bool(v) for v in verdicts)} of {len(verdicts)} | "
-                         f"{f'{label}: ' if label else ''}{shown} | {margins} |")
+            stage, _, path = claim.margins.partition(":")
+            margins = margin_cell(runs, stage, f"{maneuver}.{path}") if claim.margins else ""
+            lines.append(f"| {maneuver} | {claim.statement} | {sum(bool(v) for v in verdicts)} of {len(verdicts)} | "
+                         f"{f'{claim.label}: ' if claim.label else ''}{claim.numbers(runs)} | {margins} |")
     return lines
 
 
@@ -228,6 +219,10 @@ def seeds_markdown(runs: Runs, claims_only: bool = False) -> str:
     return "\n".join(lines)
 
 
+def _rate(record: dict[str, Any]) -> str:
+    return _range([record["completion_rate"]], percent=True) if "completion_rate" in record else "—"
+
+
 def rounding_table(runs: Runs, other: Runs, kernels: str) -> list[str]:
     """Per stage row: seed n on this CPU's kernels and on ``kernels`` (``other``: seed -> metrics), beside the
     spread over the seeds: whether a change of CPU moves a result more or less than a change of seed does."""
@@ -244,13 +239,8 @@ def rounding_table(runs: Runs, other: Runs, kernels: str) -> list[str]:
                         continue
                     pqr = [float(v) for v in values(runs, stage, f"{maneuver}.{row}.pqr_mse")]
                     done = values(runs, stage, f"{maneuver}.{row}.completed")
-
-                    def rate(record: dict[str, Any]) -> str:
-                        value = record.get("completion_rate")
-                        return "—" if value is None else f"{100 * value:.0f} %"
-
                     lines.append(f"| {stage} / {maneuver} / {row} | {seed} | {here['pqr_mse']:.3g} | "
                                  f"{there['pqr_mse']:.3g} | {_range(pqr)} | "
                                  f"{'yes' if here['completed'] else 'no'} / {'yes' if there['completed'] else 'no'} "
-                                 f"/ {sum(map(bool, done))} of {len(done)} | {rate(here)} / {rate(there)} |")
+                                 f"/ {sum(map(bool, done))} of {len(done)} | {_rate(here)} / {_rate(there)} |")
     return lines
