@@ -10,13 +10,14 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install pipeline pipeline-paper seeds serve test lint bench clean docs ui
+.PHONY: install browser pipeline pipeline-paper seeds serve test lint bench clean docs ui
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check torch==2.13.0
 	$(PY) -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[dev]'
+	$(PY) -m flows.view
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -44,7 +45,15 @@ seeds: install
 serve: install
 	pilot serve
 
-test: install
+# The browser tests drive the system's Chromium (Debian's package; none is downloaded); without one they skip.
+browser:
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || [ -n "$$PILOT_CHROMIUM" ] || \
+	  { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
+	    { apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	      { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium >/dev/null 2>&1; }; }; } || \
+	  echo "chromium: not installed (apt-get install -y chromium as root); the browser tests will be skipped"
+
+test: install browser
 	dvc pull --quiet datasets.dvc
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q

@@ -838,12 +838,18 @@ def serve_command(
 @_friendly_errors
 def view_command(
     recordings: Annotated[list[Path], typer.Argument(help="Rerun files (.rrd) or folders of them.")],
+    rollout: Annotated[list[str] | None, typer.Option(
+        "--rollout", help="Only this rollout (a name such as chandelle-vt750-h15000, or a glob); two or more "
+        "picked, from one file or several, are compared side by side.")] = None,
     web: Annotated[bool, typer.Option("--web", help="The bundled web viewer on 127.0.0.1.")] = False,
-    port: Annotated[int, typer.Option("--port", help="Web viewer port.")] = 9090,
+    port: Annotated[int, typer.Option("--port", help="Web viewer port (its data server on the next one).")] = 9090,
+    screenshot: Annotated[Path | None, typer.Option(
+        "--screenshot", help="Take a PNG of the web viewer in headless Chromium and exit.")] = None,
     blueprint_out: Annotated[Path | None, typer.Option(
         "--blueprint-out", help="Only write the layout (.rbl) here; do not open a viewer.")] = None,
 ) -> None:
-    """Open recordings in the Rerun viewer with the review layout (3D path, P/Q/R vs reference, controls, lambda)."""
+    """Open recordings in the Rerun viewer with the review layout (3D paths, P/Q/R vs reference, controls,
+    lambda, training curves; a tab per rollout)."""
     from flows import view
 
     files: list[Path] = []
@@ -856,12 +862,18 @@ def view_command(
             raise PilotcoreError(f"{path}: not a .rrd file or a folder (run the stage that records it first)")
     if not files:
         raise PilotcoreError(f"{', '.join(map(str, recordings))}: no .rrd files found")
-    layout = blueprint_out or Path(".prefect") / "pilot-view.rbl"
-    view.save_blueprint(layout, files)
+    folder = view.cache_folder()
+    plan = view.plan(files, rollout or [], folder, screenshot=screenshot is not None, layout_out=blueprint_out)
     if blueprint_out is not None:
-        typer.echo(f"wrote {layout} for {len(files)} recording(s)")
+        typer.echo(f"wrote {', '.join(map(str, plan.layouts))} for {len(files)} recording(s)")
         return
-    raise typer.Exit(code=view.open_viewer(files, layout, web, port))
+    if screenshot is not None:
+        shot = view.screenshot(plan, screenshot, port, folder)
+        typer.echo(f"wrote {screenshot} ({shot.plotted} plotted and {shot.path} path pixels)")
+        return
+    if web:
+        typer.echo(f"web viewer: {view.web_url(port)}")
+    raise typer.Exit(code=view.open_viewer(plan, web, port, folder))
 
 
 @app.command("report")

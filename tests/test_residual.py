@@ -290,11 +290,11 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert rows["td3_scratch_learned"] == (scratch_best["eval_reward"] > first_return)
     assert ("did not learn" in rows["td3_scratch_summary"]) != rows["td3_scratch_learned"]
     assert f"best actor (step {scratch_best['timesteps']}) flies" in rows["td3_scratch_summary"]
-    rows_of = read_entity_rows(tmp_path / "adapt_training.rrd")  # the curves, read back from the Rerun file
-    assert rows_of["/training/split_s/tl_td3/evaluation_pqr_mse"] == len(evaluations)
-    assert rows_of["/training/split_s/tl_td3/evaluation_completed"] == len(evaluations)
-    assert rows_of["/training/split_s/tl_td3/episode_reward"] == len(curve)
-    assert rows_of["/training/split_s/td3_scratch/episode_reward"] == scratch_card["episodes"] > 0
+    rows_of = read_entity_rows(tmp_path / "adapt_training.rrd")  # the curves (+ 1 row: the series style)
+    assert rows_of["/training/split_s/tl_td3/evaluation_pqr_mse"] == len(evaluations) + 1
+    assert rows_of["/training/split_s/tl_td3/evaluation_completed"] == len(evaluations) + 1
+    assert rows_of["/training/split_s/tl_td3/episode_reward"] == len(curve) + 1
+    assert rows_of["/training/split_s/td3_scratch/episode_reward"] == scratch_card["episodes"] + 1 > 1
     report = (tmp_path / "reports" / "adapt.md").read_text()
     assert "Measured deviation" in report and "| x1 |" in report and "Learning curve" in report
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()

@@ -101,8 +101,9 @@ def test_recording_has_every_rollout_with_its_samples(lake: Path) -> None:
     frame = pl.scan_parquet(str(lake / "lake" / "**" / "*.parquet"), hive_partitioning=True).collect()
     for rollout_id, group in frame.group_by("rollout_id"):
         entity = f"/rollouts/{rollout_id[0]}"
-        for leaf in ("aircraft", "path", "pqr/p", "pqr/p_ref", "pqr/q", "controls/elevator_deg", "lambda"):
-            assert rows[f"{entity}/{leaf}"] == group.height, (entity, leaf)
+        for leaf in ("aircraft", "pqr/p", "pqr/p_ref", "pqr/q", "controls/elevator_deg", "lambda"):
+            assert rows[f"{entity}/{leaf}"] == group.height + (leaf != "aircraft"), (entity, leaf)  # + the style
+        assert rows[f"{entity}/path"] == 1  # the whole path, one static line strip
         assert rows[f"{entity}/info"] == 1
     assert len({k.split("/")[2] for k in rows if k.startswith("/rollouts/")}) == 4
 

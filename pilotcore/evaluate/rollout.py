@@ -73,6 +73,14 @@ class Rollout:
     def duration_s(self) -> float:
         return float(self.table[-1, ObsIndex.T_S] - self.table[0, ObsIndex.T_S]) if len(self.table) else 0.0
 
+    def describe(self, who: str) -> str:
+        """One line for a reviewer: who flew, the trim, the outcome and its reasons, the PQR-MSE."""
+        why = self.terminated_reason or "; ".join(self.completion_reasons)
+        outcome = "completed" if self.completed else f"not completed: {why}"
+        mse = self.metrics.get("pqr_mse")
+        tracking = f", PQR-MSE {mse:.3g} rad^2/s^2" if mse is not None else ""
+        return f"{who}, trim {self.vt_fps:g} ft/s {self.h_ft:g} ft, {self.duration_s:.1f} s: {outcome}{tracking}"
+
 
 def tracking_metrics(table: FloatArray) -> dict[str, float]:
     """P-, Q-, R- and PQR-MSE (rad^2/s^2) of a rollout table."""

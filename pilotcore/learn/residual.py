@@ -30,6 +30,7 @@ import numpy.typing as npt
 import torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.utils import polyak_update
@@ -411,6 +412,7 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
                         policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, device="cpu",
                         verbose=0)
     zero_last_layer(model)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes an empty /tmp/SB3-* folder
     return model
 
 

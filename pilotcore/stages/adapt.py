@@ -29,7 +29,7 @@ from pilotcore.learn.env import ENV_ID
 from pilotcore.learn.policy import load_model
 from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
 from pilotcore.maneuvers.reference import load_reference, reference_path
-from pilotcore.record import write_curves, write_recording
+from pilotcore.record import entity_name, write_curves, write_recording
 from pilotcore.stages.project import source_params
 
 CHECKPOINTS = CHECKPOINT_ROOT / "adapt"
@@ -282,7 +282,8 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
     """The stage's outputs from every maneuver's :func:`adapt_maneuver` result: the Rerun recordings of all
     rollouts and of the training curves, ``metrics/adapt.json``, the report and the plots."""
 
-    write_recording(recording, "adapt", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
+    write_recording(recording, "adapt", [(f"{m}/{entity_name(name)}", run.table,
+                                          run.describe(f"{m} {name}"))
                                          for m, r in results.items() for name, run in r["runs"].items()])
     curves = {f"{m}/{label}/{key}": ([c["timesteps"] for c in curve], [c[key] for c in curve])
               for m, r in results.items() for label, curve in (("tl_td3", r["curve"]),
@@ -291,7 +292,7 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
     curves |= {f"{m}/tl_td3/evaluation_{key}": ([e["timesteps"] for e in r["evaluations"]],
                                                 [float(e[key]) for e in r["evaluations"]])
                for m, r in results.items() for key in ("pqr_mse", "completed")}
-    write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt-training", curves, timeline="step")
+    write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt", curves, timeline="step")
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
                    "train_seconds": r["train_seconds"], "steps_per_s": r["steps_per_s"],

@@ -54,9 +54,9 @@ def run_stage(project: Any, lake: Path, references: Path, models: Path, metrics_
                       f"BC {maneuver_id} over the grid", reports / f"{maneuver_id}_envelope.png")
         card["metrics"] = metrics[maneuver_id]
         save_model(model, models / maneuver_id, card)
-        recorded += [(f"bc-{r.rollout_id}", r.table, f"bc policy, {r.terminated_reason or 'flown to the end'}")
-                     for r in bc_runs]
-        recorded.append((f"ndi-{ndi_runs[0].rollout_id}", ndi_runs[0].table, "ndi expert"))
+        recorded += [(f"bc-{r.rollout_id}", r.table, r.describe(f"{maneuver_id}, bc policy")) for r in bc_runs]
+        recorded.append((f"ndi-{ndi_runs[0].rollout_id}", ndi_runs[0].table,
+                         ndi_runs[0].describe(f"{maneuver_id}, ndi expert")))
     write_json(metrics, metrics_path)
     write_recording(recording, "bc", recorded)
     shutil.rmtree(checkpoints, ignore_errors=True)

@@ -18,6 +18,7 @@ from pilotcore import hold, maneuvers
 from pilotcore.closure import code_hash
 from pilotcore.data.demos import demo_table
 from pilotcore.data.io import atomic_path, write_parquet
+from pilotcore.data.io import rollout_id as trim_id
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS
 from pilotcore.errors import ConfigError
 from pilotcore.evaluate import paper
@@ -142,9 +143,11 @@ class Iterations:
         hold.point("cdagger-iteration", k)
         if self.out_recordings is not None:
             path = Path(self.out_recordings) / maneuver_id / f"iter_{k}.rrd"
-            write_recording(path, f"{method}-{maneuver_id}-it{k}", [
-                (r.rollout_id, r.table, f"{method} iteration {k}, c_g {record['gain']}, "
-                 f"{r.terminated_reason or 'flown to the end'}") for r in result["rollouts"]])
+            # named by trim only (the gain is in the info text), so every iteration's file has the same rollouts
+            write_recording(path, method, [
+                (trim_id(maneuver_id, r.vt_fps, r.h_ft), r.table,
+                 r.describe(f"{method} iteration {k} (c_g {record['gain']})")) for r in result["rollouts"]],
+                name=f"{method} {maneuver_id} iteration {k}")
             record["recording"] = str(path)
         metrics, _ = evaluate_alone(self.settings, self.model, self.reference, self.maneuver, self.points)
         record = {**record, **metrics, "recording": record.get("recording", ""), "policy": f"{method}_it{k}"}

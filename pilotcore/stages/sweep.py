@@ -187,6 +187,4 @@ def _write_partitions(project: ProjectParams, results: dict[str, list[Rollout]],
 
 
 def _info(maneuver: str, r: Rollout) -> str:
-    why = r.terminated_reason or "; ".join(r.completion_reasons)
-    outcome = "completed" if r.completed else f"not completed: {why}"
-    return f"maneuver {maneuver}, trim {r.vt_fps:g} ft/s {r.h_ft:g} ft, policy ndi, {outcome}"
+    return r.describe(f"{maneuver}, policy ndi")

@@ -24,7 +24,7 @@ from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, parameter_counts, save_model
 from pilotcore.learn.transfer import TransferConfig, demo_windows, file_sha256, fine_tune, trainable_names
 from pilotcore.maneuvers.reference import demo_name, load_reference
-from pilotcore.record import write_recording
+from pilotcore.record import entity_name, write_recording
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -182,7 +182,8 @@ def write_stage(results: dict[str, dict[str, Any]], metrics_path: Path, recordin
     """The stage's outputs from every maneuver's :func:`transfer_maneuver` result: the Rerun recording of all
     rollouts, ``metrics/tl.json`` and the report."""
 
-    write_recording(recording, "tl", [(f"{m}/{name}", run.table, f"{name}: {run.terminated_reason or 'flown'}")
+    write_recording(recording, "tl", [(f"{m}/{entity_name(name)}", run.table,
+                                       run.describe(f"{m} {name}"))
                                       for m, r in results.items() for name, run in r["runs"].items()])
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
