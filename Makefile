@@ -10,7 +10,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install browser pipeline pipeline-paper seeds serve test lint bench clean docs ui
+.PHONY: install browser pipeline pipeline-paper pipeline-t38 seeds serve test lint bench clean docs ui
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
@@ -33,6 +33,13 @@ pipeline-paper: install
 	dvc pull --quiet datasets.dvc
 	set -f; infra/with-prefect-server dvc exp run --temp --name paper-$$(date +%Y%m%d-%H%M%S) \
 	  $$(pilot profile params-paper.yaml)
+
+# The T-38 profile: the same pipeline with JSBSim's T-38 as the target (params-t38.yaml, its demonstrations in
+# datasets/demos-t38), as a DVC experiment in a temporary workspace.
+pipeline-t38: install
+	dvc pull --quiet datasets.dvc
+	set -f; infra/with-prefect-server dvc exp run --temp --name t38-$$(date +%Y%m%d-%H%M%S) \
+	  $$(pilot profile params-t38.yaml)
 
 # The quick profile over SEEDS as DVC experiments seed-<n> (`dvc exp show` lists them; a seed already run on this
 # commit is kept), then the aggregate: reports/seeds.md, reports/seeds.json and the README's seeds block.

@@ -27,9 +27,9 @@ stages:
           cache: false
 
   references:
-    cmd: pilot references --params params.yaml --demos datasets/demos --out data/references
+    cmd: pilot references --params params.yaml --demos ${demos.folder} --out data/references
     deps:
-      - datasets
+      - ${demos.folder}
       - pilotcore/__init__.py
       - pilotcore/data/__init__.py
       - pilotcore/data/demos.py
@@ -46,9 +46,9 @@ stages:
       - data/references
 
   demo_figures:
-    cmd: pilot demos plot datasets/demos --params params.yaml --out reports/demos
+    cmd: pilot demos plot ${demos.folder} --params params.yaml --out reports/demos
     deps:
-      - datasets
+      - ${demos.folder}
       - pilotcore/__init__.py
       - pilotcore/data/__init__.py
       - pilotcore/data/demos.py
@@ -326,13 +326,13 @@ stages:
           cache: false
 
   tl:
-    cmd: pilot tl --params params.yaml --demos datasets/demos --references data/references --models models
+    cmd: pilot tl --params params.yaml --demos ${demos.folder} --references data/references --models models
       --metrics metrics/tl.json --recording recordings/tl.rrd --reports reports/tl
     deps:
       # The source policy is models/<tl.source_stage> (cdagger by default; bc also listed so either works).
       - models/cdagger
       - models/bc
-      - datasets
+      - ${demos.folder}
       - data/references
       - flows/__init__.py
       - flows/tl.py

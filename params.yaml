@@ -93,6 +93,7 @@ bench:
 demos:
   # Synthetic-pilot demonstrations on the target (datasets/demos); the first trim is the transfer demo.
   aircraft: target
+  folder: datasets/demos
   maneuvers: [split_s, chandelle]
   vt_fps: [750.0, 650.0, 700.0]
   h_ft: [15000.0, 14000.0, 16000.0]

@@ -288,8 +288,11 @@ def demos_record_command(
 @demos_app.command("record-set")
 @_friendly_errors
 def demos_record_set_command(
-    out_dir: Annotated[Path, typer.Option("--out", help="Folder of the demonstration set.")] = Path("datasets/demos"),
+    out_dir: Annotated[Path | None, typer.Option(
+        "--out", help="Folder of the demonstration set (default: demos.folder).")] = None,
     params: ParamsOption = Path("params.yaml"),
+    profile: Annotated[Path | None, typer.Option(
+        "--profile", help="A profile on top of params.yaml (params-t38.yaml: the T-38's set).")] = None,
 ) -> None:
     """Record the whole demonstration set of params.yaml (every maneuver at every demo trim)."""
     from pilotcore.aircraft.factory import make_aircraft
@@ -297,8 +300,9 @@ def demos_record_set_command(
     from pilotcore.maneuvers.reference import demo_name
     from pilotcore.stages.project import load_params
 
-    project = load_params(params)
+    project = load_params(params, profile)
     demos = project.demos
+    out_dir = out_dir or Path(demos.folder)
     for i, maneuver in enumerate(demos.maneuvers):
         for j, (vt, h) in enumerate(demos.trims()):
             flight, meta = record(make_aircraft(demos.aircraft, project.fleet), maneuver, vt, h, demos.pilot,

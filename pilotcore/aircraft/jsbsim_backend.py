@@ -14,11 +14,14 @@ series with the model's own.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
+import sys
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -174,6 +177,7 @@ def model_mass_balance(model: str) -> dict[str, float]:
     mass = ET.parse(jsbsim_root() / "aircraft" / model / f"{model}.xml").getroot().find("mass_balance")
     values = {tag: float(node.text) for tag in MASS_TAGS
               if mass is not None and (node := mass.find(tag)) is not None and node.text}
+    values.setdefault("ixz", 0.0)  # JSBSim's default where a model (T38) leaves the product of inertia out
     if set(values) != set(MASS_TAGS):
         raise ConfigError(f"jsbsim model {model}: mass_balance lacks {sorted(set(MASS_TAGS) - set(values))}")
     return values
@@ -184,15 +188,40 @@ def gross_weight_lbf(params: TargetParams, vt_fps: float = 750.0, h_ft: float = 
     return float(new_fdm(params, vt_fps, h_ft)["inertia/weight-lbs"])
 
 
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """JSBSim's C++ code prints to the process's stdout and stderr even with JSBSIM_DEBUG=0 (a model's notes, a
+    failed trim's diagnosis); silenced at the file-descriptor level, so a refusal stays one line."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with open(os.devnull, "w") as null:
+        try:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            yield
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+
+
 def new_fdm(params: TargetParams, vt_fps: float, h_ft: float) -> Any:
     """A quiet, trimmed JSBSim instance with fuel frozen and trim tabs folded into the commands."""
     os.environ.setdefault("JSBSIM_DEBUG", "0")
     import jsbsim
 
-    fdm = jsbsim.FGFDMExec(str(jsbsim_root()))
-    if params.changes_mass:
-        fdm.set_aircraft_path(str(_modified_aircraft_path(params) / "aircraft"))
-    fdm.load_model(params.model)
+    with _quiet():
+        fdm = jsbsim.FGFDMExec(str(jsbsim_root()))
+        if params.changes_mass:
+            fdm.set_aircraft_path(str(_modified_aircraft_path(params) / "aircraft"))
+        fdm.load_model(params.model)
+    manager = fdm.get_property_manager()
+    missing = [prop for prop, _ in _COMMANDS if not manager.hasNode(prop)]
+    if missing:
+        raise ConfigError(f"jsbsim:{params.model}: no {', '.join(missing)} (pilotcore flies aircraft with a "
+                          "throttle, an elevator, ailerons and a rudder)")
     fdm["ic/h-sl-ft"] = h_ft
     fdm["ic/vt-fps"] = vt_fps
     fdm["ic/psi-true-deg"] = 0.0
@@ -201,11 +230,12 @@ def new_fdm(params: TargetParams, vt_fps: float, h_ft: float) -> Any:
     if params.model == "f16":
         fdm["fcs/fbw-override"] = 1 if params.fbw_override else 0
     fdm["propulsion/set-running"] = -1
-    fdm.run_ic()
-    try:
-        fdm["simulation/do_simple_trim"] = 1
-    except jsbsim.TrimFailureError as exc:
-        raise TrimError(f"jsbsim:{params.model}: cannot trim at vt={vt_fps:g} ft/s h={h_ft:g} ft ({exc})") from exc
+    with _quiet():
+        fdm.run_ic()
+        try:
+            fdm["simulation/do_simple_trim"] = 1
+        except jsbsim.TrimFailureError as exc:
+            raise TrimError(f"jsbsim:{params.model}: cannot trim at vt={vt_fps:g} ft/s h={h_ft:g} ft ({exc})") from exc
     fdm["propulsion/fuel_freeze"] = 1
     for tab, command in _TRIM_TABS:  # both in JSBSim's own sign convention
         prop = _COMMANDS[command][0]

@@ -6,6 +6,12 @@ angle or schedule, load factor, pitch hold, level-off, coordinated yaw); moves t
 scaled by dynamic pressure, as a pilot adapts stick throw to speed; and its hand is a neuromuscular first-order
 lag with a small seeded tremor. Tracking is deliberately imperfect (moderate gains, delay): the demonstrations
 look flown, not computed.
+
+Its gains were set on JSBSim's F-16. On another aircraft it first feels the airframe out (:func:`familiarise`:
+three one-second stick steps from the trim) and, where the aircraft answers the stick clearly less than the
+F-16 does, moves the stick more in proportion, sets its throttle from the aircraft's trim throttle, and flies
+a pull-through holding the wings and steering the track (a slow pull spends long near the vertical, where a
+small bank error turns the aircraft off its heading). On the F-16s it flies exactly as without adaptation.
 """
 
 from __future__ import annotations
@@ -48,6 +54,23 @@ class PilotConfig:
     reference_qbar_psf: float = 370.0
     """Dynamic pressure the stick gains are set for (750 ft/s at 15,000 ft); scaled by qbar_ref / qbar."""
     throttle_rate_per_s: float = 0.8
+    hold_bank_below_pitch_deg: float = 85.0
+    """Through a pull (a phase without a bank target) on an aircraft slow in pitch, the pilot holds the wings
+    where the last phase put them, or the other way up once the nose has passed the vertical, while |theta| is
+    below this (near the vertical the bank angle loses its meaning)."""
+    hold_roll_gain_rps_per_rad: float = 6.0
+    """Roll rate wanted per radian of bank error while holding the wings (a precise task: tighter than a roll-in)."""
+    sluggish_ratio: float = 1.25
+    """An axis whose response per unit stick is below the reference's divided by this gets more stick in
+    proportion; a slow pitch response also makes the pilot hold the wings and steer the track through a pull."""
+    track_gain: float = 1.0
+    """Bank offset (deg) per degree the track has wandered while holding the wings through a pull-through."""
+    adapt: bool = True
+    """Learn the airframe before the maneuver (:func:`familiarise`) and set the stick gains, the throttle settings
+    and the pull technique from it; off: the gains above as they are (tuned on JSBSim's F-16)."""
+    reference_airframe: tuple[float, float, float, float] = (2.93, 3.42, 0.06, 0.403)
+    """What :func:`familiarise` measures on the aircraft the gains were tuned on (JSBSim's F-16 with its FBW
+    overridden, at 750 ft/s and 15,000 ft): roll, pitch and yaw rate per unit stick (rad/s) and the trim throttle."""
 
 
 @dataclass
@@ -56,6 +79,7 @@ class _Memory:
     phase_start_s: float = 0.0
     psi0: float = 0.0
     theta_hold: float = 0.0
+    bank_hold: float = 0.0
     level_since_s: float | None = None
     integral_q: float = 0.0
     stick: FloatArray = field(default_factory=lambda: np.zeros(4))
@@ -68,12 +92,77 @@ def _qbar_psf(vt_fps: float, h_ft: float) -> float:
     return float(0.5 * 2.377e-3 * tfac**4.14 * vt_fps * vt_fps)
 
 
+@dataclass(frozen=True)
+class Airframe:
+    """What a pilot learns of an aircraft at a trim by flying it for a few seconds before the maneuver."""
+
+    roll_rps_per_stick: float
+    pitch_rps_per_stick: float
+    yaw_rps_per_stick: float
+    """Body rate one second after a small step of the stick (aileron, elevator, rudder), per unit of stick."""
+    trim_throttle: float
+    qbar_psf: float
+    """Dynamic pressure at the trim the responses were measured at."""
+
+
+PROBE_STICK = 0.05
+PROBE_S = 1.0
+
+
+def familiarise(aircraft: Aircraft, vt_fps: float, h_ft: float, control_dt_s: float = 0.05) -> Airframe:
+    """Three short flights from the trim, one small stick step each (right roll, nose up, right yaw), as a pilot
+    feels out an unfamiliar aircraft: the rate each gives per unit stick, averaged over the last 0.3 s of
+    ``PROBE_S``. The aircraft is left trimmed at (vt, h) for the maneuver."""
+    responses = []
+    for axis, rate in ((2, ObsIndex.P_RPS), (1, ObsIndex.Q_RPS), (3, ObsIndex.R_RPS)):
+        aircraft.reset_to(vt_fps, h_ft)
+        command = aircraft.trim_commands[0].copy()
+        command[axis] -= PROBE_STICK  # the book's signs: negative aileron rolls right, negative elevator pulls
+        sub = max(1, round(control_dt_s / aircraft.dt_s))
+        seen = []
+        for _ in range(round(PROBE_S / (sub * aircraft.dt_s))):
+            aircraft.step(command[None, :], n_steps=sub)
+            seen.append(aircraft.observation()[0, rate])
+        responses.append(float(np.mean(seen[-max(1, round(0.3 / (sub * aircraft.dt_s))):])) / PROBE_STICK)
+    aircraft.reset_to(vt_fps, h_ft)
+    roll, pitch, yaw = responses
+    return Airframe(roll, pitch, yaw, trim_throttle=float(aircraft.trim_commands[0, 0]),
+                    qbar_psf=_qbar_psf(vt_fps, h_ft))
+
+
+def _throttle(phase_throttle: float, reference_trim: float, trim: float) -> float:
+    """A phase's throttle (set for the reference aircraft) for an aircraft that trims at ``trim``: below the
+    reference trim in proportion to it, above it in proportion to the margin left to full throttle."""
+    if phase_throttle <= reference_trim:
+        scaled = trim * phase_throttle / reference_trim
+    else:
+        scaled = trim + (phase_throttle - reference_trim) * (1.0 - trim) / (1.0 - reference_trim)
+    return max(phase_throttle, scaled)  # never less power than the reference aircraft's setting
+
+
+def stick_gains(config: PilotConfig, airframe: Airframe | None) -> tuple[FloatArray, bool]:
+    """Stick gain factors (roll, pitch, yaw) for ``airframe`` and whether to steer the track through a pull.
+
+    The reference responses are scaled to the trim's dynamic pressure (they grow with it); an axis that answers
+    less than the reference by more than ``sluggish_ratio`` gets more stick in proportion (the same loop gain as
+    on the reference aircraft), one that answers about as well or better keeps the reference gains, so the
+    F-16s are flown exactly as without adaptation."""
+    if airframe is None:
+        return np.ones(3), False
+    reference = np.asarray(config.reference_airframe[:3]) * airframe.qbar_psf / config.reference_qbar_psf
+    measured = np.array([airframe.roll_rps_per_stick, airframe.pitch_rps_per_stick, airframe.yaw_rps_per_stick])
+    ratio = reference / np.maximum(measured, 1e-3)
+    return np.where(ratio > config.sluggish_ratio, np.minimum(ratio, 8.0), 1.0), bool(ratio[1] > config.sluggish_ratio)
+
+
 class SyntheticPilot:
     """Flies one maneuver; call :meth:`act` once per control period with the latest observation."""
 
     def __init__(self, maneuver: Maneuver, config: PilotConfig, trim_commands: FloatArray, dt_s: float,
-                 seed: int) -> None:
+                 seed: int, airframe: Airframe | None = None) -> None:
         self.maneuver, self.config, self.dt_s = maneuver, config, dt_s
+        self.airframe = airframe
+        self.gains, self.steer_pull = stick_gains(config, airframe)
         self.trim = np.asarray(trim_commands, dtype=np.float64).copy()
         self.rng = np.random.default_rng(seed)
         self.memory = _Memory(stick=self.trim.copy())
@@ -88,6 +177,8 @@ class SyntheticPilot:
         self.memory.phase = k
         self.memory.phase_start_s = float(seen[ObsIndex.T_S])
         self.memory.theta_hold = float(seen[ObsIndex.THETA_RAD])
+        if k > 0 and self.maneuver.phases[k - 1].roll == "bank":
+            self.memory.bank_hold = self.maneuver.phases[k - 1].bank_target_deg(0.0)
         self.memory.level_since_s = None
         self.memory.log.append((self.memory.phase_start_s, self.maneuver.phases[k].name))
 
@@ -123,6 +214,20 @@ class SyntheticPilot:
         if phase.roll == "bank":
             error = float(wrap_deg(phase.bank_target_deg(heading_change_deg) - phi * DEG_PER_RAD)) * RAD_PER_DEG
             p_cmd = float(np.clip(cfg.roll_gain_rps_per_rad * error, -cfg.max_roll_rate_rps, cfg.max_roll_rate_rps))
+        elif self.steer_pull and abs(theta) < cfg.hold_bank_below_pitch_deg * RAD_PER_DEG:
+            # keep the pull in a vertical plane: the wings where the last phase put them (inverted, for a
+            # pull-through) until the nose passes the vertical, then level the other way up; a tilted pull plane
+            # rolls the aircraft further off (phi' = p + (q sin(phi) + r cos(phi)) tan(theta))
+            inverted = abs(float(wrap_deg(self.memory.bank_hold - phi * DEG_PER_RAD))) < 90.0
+            # steer the pull plane back onto the entry track (inverted) or its reverse (upright):
+            # heading' = q sin(phi) / cos(theta), so a bank offset turns the track
+            turned_deg = (seen[ObsIndex.PSI_RAD] - self.memory.psi0) * DEG_PER_RAD
+            track = float(wrap_deg(turned_deg - (0.0 if inverted else 180.0)))
+            offset = float(np.clip(cfg.track_gain * track, -30.0, 30.0))
+            hold = self.memory.bank_hold + offset if inverted else self.memory.bank_hold + 180.0 - offset
+            error = float(wrap_deg(hold - phi * DEG_PER_RAD)) * RAD_PER_DEG
+            p_cmd = float(np.clip(cfg.hold_roll_gain_rps_per_rad * error, -cfg.max_roll_rate_rps,
+                                  cfg.max_roll_rate_rps))
         else:
             p_cmd = 0.0
         cos_phi = math.cos(phi)
@@ -153,19 +258,22 @@ class SyntheticPilot:
         p_cmd, q_cmd, r_cmd = self._rate_targets(seen, heading_change)
         scale = float(np.clip(cfg.reference_qbar_psf / _qbar_psf(seen[ObsIndex.VT_FPS], seen[ObsIndex.H_FT]),
                               0.3, 4.0))
+        roll, pitch, yaw = scale * self.gains
         q_error = q_cmd - seen[ObsIndex.Q_RPS]
         self.memory.integral_q = float(np.clip(self.memory.integral_q + q_error * self.dt_s, -0.5, 0.5))
         wanted = np.empty(4)
         throttle = self.memory.stick[0]
         step = cfg.throttle_rate_per_s * self.dt_s
-        wanted[0] = throttle + np.clip(self.phase.throttle - throttle, -step, step)
+        goal = self.phase.throttle if self.airframe is None else _throttle(
+            self.phase.throttle, cfg.reference_airframe[3], self.airframe.trim_throttle)
+        wanted[0] = throttle + np.clip(goal - throttle, -step, step)
         # Positive elevator is nose down and positive aileron rolls left (the book's signs); positive rudder
         # yaws left, and sideslip is flown out with the rudder.
         pitch_stick = cfg.stick_pitch * q_error + cfg.stick_pitch_integral * self.memory.integral_q
-        wanted[1] = self.trim[1] - scale * pitch_stick
-        wanted[2] = self.trim[2] - scale * cfg.stick_roll * (p_cmd - seen[ObsIndex.P_RPS])
-        wanted[3] = self.trim[3] - scale * (cfg.stick_yaw * (r_cmd - seen[ObsIndex.R_RPS])
-                                            + cfg.stick_sideslip * seen[ObsIndex.BETA_RAD])
+        wanted[1] = self.trim[1] - pitch * pitch_stick
+        wanted[2] = self.trim[2] - roll * cfg.stick_roll * (p_cmd - seen[ObsIndex.P_RPS])
+        wanted[3] = self.trim[3] - yaw * (cfg.stick_yaw * (r_cmd - seen[ObsIndex.R_RPS])
+                                          + cfg.stick_sideslip * seen[ObsIndex.BETA_RAD])
         a = math.exp(-self.dt_s / cfg.tremor_correlation_s)
         shock = math.sqrt(1 - a * a) * cfg.tremor_std * self.rng.standard_normal(3)
         self.memory.tremor = a * self.memory.tremor + shock
@@ -189,9 +297,10 @@ class Flight:
 def fly(aircraft: Aircraft, maneuver: Maneuver, vt_fps: float, h_ft: float, config: PilotConfig, seed: int,
         control_dt_s: float = 0.05, max_duration_s: float = 90.0) -> Flight:
     """Trim ``aircraft`` at (vt, h) and let the synthetic pilot fly ``maneuver``; one aircraft."""
+    airframe = familiarise(aircraft, vt_fps, h_ft, control_dt_s) if config.adapt else None
     obs = aircraft.reset_to(vt_fps, h_ft)[0]
     sub = max(1, round(control_dt_s / aircraft.dt_s))
-    pilot = SyntheticPilot(maneuver, config, aircraft.trim_commands[0], sub * aircraft.dt_s, seed)
+    pilot = SyntheticPilot(maneuver, config, aircraft.trim_commands[0], sub * aircraft.dt_s, seed, airframe)
     rows, departed = [], ""
     for _ in range(round(max_duration_s / (sub * aircraft.dt_s))):
         command = pilot.act(obs)

@@ -56,6 +56,8 @@ class DemosConfig:
     """The demonstration set flown by the synthetic pilot on the target (``datasets/demos``)."""
 
     aircraft: str = "target"
+    folder: str = "datasets/demos"
+    """Where the set lives (inside the DVC-tracked ``datasets/``); a profile with another target points here."""
     maneuvers: tuple[str, ...] = ("split_s", "chandelle")
     vt_fps: tuple[float, ...] = (750.0, 650.0, 700.0)
     """Trim airspeeds of the demos, paired one to one with ``h_ft``; the first pair is the transfer demo."""
