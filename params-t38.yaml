@@ -27,3 +27,12 @@ aircraft:
 
 demos:
   folder: datasets/demos-t38
+
+# The T-38 pulls through a Split-S slowly and loses about 10,600 ft doing it (the F-16 6,500): replicated from
+# 10,000 ft the NDI expert would fly into the ground (the C-DAgger stage refuses such a grid), so the grid and the
+# envelope start at 15,000 ft.
+sweep:
+  grid:
+    h_ft: [15000.0, 17500.0, 20000.0]
+evaluate:
+  envelope_h_ft: [15000.0, 20000.0]

@@ -13,6 +13,7 @@ import itertools
 import json
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -20,8 +21,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
+from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 
 WINDOW = (1600, 1000)
@@ -31,7 +34,9 @@ def chromium_binary() -> str | None:
     """The Chromium to drive: ``PILOT_CHROMIUM``, else ``chromium`` or ``chromium-browser`` on PATH."""
     named = os.environ.get("PILOT_CHROMIUM")
     if named:
-        return named if Path(named).exists() else None
+        if not Path(named).exists():
+            raise PilotcoreError(f"PILOT_CHROMIUM: {named} does not exist")
+        return named
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
@@ -49,7 +54,7 @@ class Browser:
              "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--ignore-gpu-blocklist",
              f"--window-size={window[0]},{window[1]}", "--remote-debugging-port=0",
              f"--user-data-dir={self._profile}"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         self._ids = itertools.count(1)
         try:
             self._socket: ClientConnection = connect(self._browser_socket(timeout_s), max_size=None,
@@ -74,13 +79,19 @@ class Browser:
             time.sleep(0.2)
         raise PilotcoreError(f"chromium: no DevTools endpoint within {timeout_s:g} s")
 
-    def call(self, method: str, **params: Any) -> dict[str, Any]:
+    def call(self, method: str, timeout_s: float = 60.0, **params: Any) -> dict[str, Any]:
         """One DevTools command on the page; events that arrive before its answer are dropped."""
         message_id = next(self._ids)
         message = {"id": message_id, "method": method, "params": params}
-        self._socket.send(json.dumps(message | ({"sessionId": self._session} if self._session else {})))
+        try:
+            self._socket.send(json.dumps(message | ({"sessionId": self._session} if self._session else {})))
+            return self._answer(method, message_id, timeout_s)
+        except (ConnectionClosed, TimeoutError) as error:
+            raise PilotcoreError(f"chromium: {method}: no answer ({error or 'timed out'})") from None
+
+    def _answer(self, method: str, message_id: int, timeout_s: float) -> dict[str, Any]:
         while True:
-            reply = json.loads(self._socket.recv())
+            reply = json.loads(self._socket.recv(timeout=timeout_s))
             if reply.get("id") == message_id:
                 if "error" in reply:
                     raise PilotcoreError(f"chromium: {method}: {reply['error'].get('message', reply['error'])}")
@@ -89,7 +100,9 @@ class Browser:
     def open(self, url: str, timeout_s: float = 60.0) -> None:
         """Navigate and wait until the document has loaded."""
         self.call("Page.enable")
-        self.call("Page.navigate", url=url)
+        navigation = self.call("Page.navigate", url=url)
+        if navigation.get("errorText"):
+            raise PilotcoreError(f"chromium: {url}: {navigation['errorText']}")
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             time.sleep(0.3)
@@ -111,8 +124,8 @@ class Browser:
         """A PNG of the page as shown; written to ``path`` when given."""
         png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(png)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(png)
         return png
 
     def close(self) -> None:
@@ -122,11 +135,15 @@ class Browser:
             self._stop()
 
     def _stop(self) -> None:
-        self._process.terminate()
+        """Chromium and its renderer and GPU processes (one process group); then its profile folder."""
         try:
+            os.killpg(self._process.pid, signal.SIGTERM)
             self._process.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            self._process.kill()
+            os.killpg(self._process.pid, signal.SIGKILL)
+            self._process.wait()
+        except ProcessLookupError:
+            pass
         shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self) -> Browser:
@@ -156,8 +173,10 @@ def page_screenshot(url: str, out: Path, wait_text: str = "", timeout_s: float =
 if __name__ == "__main__":  # python -m flows.browser URL OUT.png [TEXT]: a page's screenshot (the docs' Prefect UI)
     import sys
 
+    if len(sys.argv) not in (3, 4):
+        sys.exit("usage: python -m flows.browser URL OUT.png [TEXT]")
     try:
         page_screenshot(sys.argv[1], Path(sys.argv[2]), sys.argv[3] if len(sys.argv) > 3 else "")
-    except (PilotcoreError, IndexError) as error:
-        sys.exit(f"error: {error or 'usage: python -m flows.browser URL OUT.png [TEXT]'}")
+    except PilotcoreError as error:
+        sys.exit(f"error: {error}")
     print(f"wrote {sys.argv[2]}")

@@ -866,13 +866,14 @@ def view_command(
             raise PilotcoreError(f"{path}: not a .rrd file or a folder (run the stage that records it first)")
     if not files:
         raise PilotcoreError(f"{', '.join(map(str, recordings))}: no .rrd files found")
+    files = list(dict.fromkeys(p.resolve() for p in files))  # a folder and a file in it: the file once
     folder = view.cache_folder()
     plan = view.plan(files, rollout or [], folder, screenshot=screenshot is not None, layout_out=blueprint_out)
     if blueprint_out is not None:
         typer.echo(f"wrote {', '.join(map(str, plan.layouts))} for {len(files)} recording(s)")
         return
-    if screenshot is not None:
-        shot = view.screenshot(plan, screenshot, port, folder)
+    if screenshot is not None:  # on free ports, whatever --port says: another viewer may hold that one
+        shot = view.screenshot(plan, screenshot, view.free_port_pair(), folder)
         typer.echo(f"wrote {screenshot} ({shot.plotted} plotted and {shot.path} path pixels)")
         return
     if web:

@@ -23,6 +23,7 @@ import io
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -88,21 +89,26 @@ def entity_paths(recording: Path) -> list[str]:
     """The entity paths of a recording, in the order Rerun stores them."""
     import rerun.chunk as rc
 
-    return list(dict.fromkeys(chunk.entity_path for chunk in rc.RrdReader(str(recording)).store().stream()))
+    try:
+        return list(dict.fromkeys(chunk.entity_path for chunk in rc.RrdReader(str(recording)).store().stream()))
+    except (RuntimeError, ValueError, OSError) as error:
+        raise PilotcoreError(f"{recording}: not a readable Rerun recording ({error})") from None
 
 
 def read_contents(recordings: list[Path]) -> dict[str, Contents]:
     """The recordings grouped by application id, each group's entity paths read back."""
     groups: dict[str, Contents] = {}
     for path in recordings:
+        paths = entity_paths(path)  # first: it refuses a file that is not a recording in one line
         app = read_application_id(path)
         if not app:
             raise PilotcoreError(f"{path}: no recording in this file")
-        groups.setdefault(app, Contents(app)).add(path, entity_paths(path))
+        groups.setdefault(app, Contents(app)).add(path, paths)
     return groups
 
 
 def rollout_name(root: str) -> str:
+    """``/rollouts/chandelle/tl`` -> ``chandelle/tl``: the name ``--rollout`` matches."""
     return root[len(ROLLOUTS):]
 
 
@@ -120,12 +126,14 @@ def select(contents: dict[str, Contents], patterns: list[str]) -> list[tuple[Pat
 
 
 def labels(picked: list[tuple[Path, str]]) -> list[str]:
-    """An entity name per picked rollout: its name, with the file's stem in front when several files are
-    compared (and the folder too where stems repeat, as ``iter_2`` of two maneuvers)."""
-    files = list(dict.fromkeys(path for path, _ in picked))
-    stems = [p.stem for p in files]
-    prefix = {p: (f"{p.parent.name}-{p.stem}" if stems.count(p.stem) > 1 else p.stem) for p in files}
-    return [entity_name(f"{prefix[p]}-{rollout_name(r)}" if len(files) > 1 else rollout_name(r))
+    """An entity name per picked rollout: its name, with the file's path below the files' common folder in
+    front when several files are compared (``iter_1``, ``iter_2``; ``cdagger-chandelle-iter_2``,
+    ``dagger-chandelle-iter_2``)."""
+    files = list(dict.fromkeys(path.resolve() for path, _ in picked))
+    if len(files) == 1:
+        return [entity_name(rollout_name(r)) for _, r in picked]
+    common = Path(os.path.commonpath([str(f.parent) for f in files]))
+    return [entity_name("-".join([*p.resolve().relative_to(common).with_suffix("").parts, rollout_name(r)]))
             for p, r in picked]
 
 
@@ -257,9 +265,12 @@ def save_blueprint(path: Path, group: Contents, rollouts: list[str] | None = Non
                    screenshot: bool = False) -> Path:
     """Write the layout (``.rbl``) for the group's application id. Atomic."""
     with atomic_path(path) as tmp:
-        out = tmp.with_suffix(".rbl")
-        blueprint(group, rollouts, screenshot).save(group.application_id, str(out))
-        out.replace(tmp)
+        out = tmp.with_name(tmp.name + ".rbl")  # Rerun names the file by the suffix it is given
+        try:
+            blueprint(group, rollouts, screenshot).save(group.application_id, str(out))
+            out.replace(tmp)
+        finally:
+            out.unlink(missing_ok=True)
     return path
 
 
@@ -310,6 +321,7 @@ def analytics_config(folder: Path) -> Path:
 
 
 def viewer_environment(folder: Path) -> dict[str, str]:
+    """This process's environment with Rerun's configuration (analytics off) in the cache folder."""
     return {**os.environ, "XDG_CONFIG_HOME": str(analytics_config(folder))}
 
 
@@ -323,10 +335,12 @@ def command(recordings: list[Path], layouts: list[Path], web: bool, port: int) -
 
 
 def web_url(port: int) -> str:
+    """The web viewer's address with its data server (``port + 1``) to connect to."""
     return f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}%2Fproxy"
 
 
 def open_viewer(view: Plan, web: bool, port: int, folder: Path) -> int:
+    """Run the viewer until it is closed; its exit code."""
     return subprocess.call(command(view.recordings, view.layouts, web, port), env=viewer_environment(folder))
 
 
@@ -347,9 +361,8 @@ def colour_pixels(png: bytes, colours: Iterable[tuple[int, int, int]], box: tupl
 
 
 SERIES = tuple(SERIES_COLORS[k] for k in ("p", "q", "r", "p_ref", "q_ref", "r_ref")) + COMPARE_COLORS
-"""The P/Q/R colours: in a screenshot they appear only in the time-series panels (a legend's dots aside), so
-counting them needs no knowledge of where the panels lie. A comparison colours its paths and its series alike,
-with the training runs' colours."""
+"""The P/Q/R colours (the controls share them: aileron p's, elevator q's, rudder r's) and the comparison
+colours, which a comparison gives its paths and its series alike; they appear only in plots and legends."""
 WHOLE = (0.0, 0.0, 1.0, 1.0)
 
 
@@ -362,8 +375,28 @@ class Shot:
     """Pixels of the path colour (the 3D view)."""
 
 
-def measure(png: bytes) -> Shot:
-    return Shot(png, colour_pixels(png, SERIES, WHOLE), colour_pixels(png, (PATH_COLOR, *COMPARE_COLORS), WHOLE))
+PQR_PANEL = (0.0, 0.6, 0.33, 0.97)
+"""Where the P/Q/R panel of a one-rollout layout lies in a screenshot (side panels folded away): the left third
+of the bottom row (the controls, which share the P/Q/R colours, are in the middle third)."""
+
+
+def measure(png: bytes, box: tuple[float, float, float, float] = WHOLE) -> Shot:
+    """Series pixels inside ``box`` and path pixels anywhere in a screenshot."""
+    return Shot(png, colour_pixels(png, SERIES, box), colour_pixels(png, (PATH_COLOR, *COMPARE_COLORS), WHOLE))
+
+
+def free_port_pair() -> int:
+    """A loopback port whose next port is free too (the web viewer and its data server)."""
+    for _ in range(50):
+        with socket.socket() as first, socket.socket() as second:
+            first.bind(("127.0.0.1", 0))
+            port = int(first.getsockname()[1])
+            try:
+                second.bind(("127.0.0.1", port + 1))
+            except OSError:
+                continue
+            return port
+    raise PilotcoreError("no two free consecutive loopback ports for the web viewer")
 
 
 def screenshot(view: Plan, out: Path, port: int, folder: Path, timeout_s: float = 150.0,
@@ -378,6 +411,10 @@ def screenshot(view: Plan, out: Path, port: int, folder: Path, timeout_s: float 
             _wait_for_server(port, viewer)
             browser.open(web_url(port))
             shot = _wait_for_path(browser, viewer, timeout_s)
+            if viewer.poll() is not None:
+                raise PilotcoreError(f"rerun: the web viewer exited with code {viewer.returncode}")
+            if shot.path == 0 and shot.plotted == 0:
+                raise PilotcoreError(f"rerun: nothing drawn in the web viewer within {timeout_s:g} s")
             time.sleep(settle_s)
             shot = measure(browser.screenshot())
     finally:
@@ -430,7 +467,10 @@ def rerun_analytics_off(config_home: Path | None = None) -> str:
     home = config_home or Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
     settings = home / "rerun" / "analytics.json"
     if settings.exists():
-        enabled = json.loads(settings.read_text()).get("analytics_enabled", True)
+        try:
+            enabled = json.loads(settings.read_text()).get("analytics_enabled", True)
+        except (ValueError, AttributeError):
+            return f"{settings}: not Rerun's JSON; left as it is (rerun analytics disable rewrites it)"
         return f"{settings}: Rerun analytics {'on' if enabled else 'off'} (left as chosen)"
     _write_analytics_off(settings, Path.home() / ".local" / "share" / "rerun" / "analytics")
     return f"{settings}: Rerun analytics off"

@@ -1,6 +1,7 @@
 """What a person looks at, checked in a real browser (headless Chromium over the DevTools protocol, software
-WebGL): ``pilot view --web`` draws the P/Q/R series and the 3D flight path of a recording, a layout whose filters
-match nothing is caught by the same pixel check, and the Prefect UI lists a flow run. Screenshots are kept in
+WebGL): ``pilot view --web`` draws the series and the 3D flight path of a recording, ``pilot view --screenshot``
+has the P/Q/R series in the P/Q/R panel, a P/Q/R filter that matches nothing leaves that panel empty (the same
+check fails), and the Prefect UI lists a flow run. Screenshots are kept in
 ``test-artifacts/``. Skipped, with the reason, where no Chromium is installed (``make test`` installs Debian's)."""
 
 from __future__ import annotations
@@ -108,25 +109,40 @@ def test_pilot_view_web_draws_the_series_and_the_path(recording: Path, serve, tm
     port, viewer = serve(lambda port: [str(BIN / "pilot"), "view", str(recording), "--web", "--port", str(port)])
     shot = _screenshot_when_drawn(port, viewer, "pilot-view-web.png")
     # measured on this layout: about 6,000 series pixels and 1,500 path pixels (a legend's dots alone: under 100)
-    assert shot.plotted > 2000, f"time-series panels hold {shot.plotted} series pixels"
+    assert shot.plotted > 2000, f"the time-series panels hold {shot.plotted} series pixels"
     assert shot.path > 500, f"3D view holds {shot.path} path pixels"
+
+
+def test_pilot_view_screenshot_has_the_series_in_the_pqr_panel(recording: Path, tmp_path: Path) -> None:
+    """``pilot view --screenshot``: the P/Q/R panel (left third of the bottom row) holds the P/Q/R colours."""
+    out = ARTIFACTS / "pilot-view-screenshot.png"
+    done = subprocess.run([str(BIN / "pilot"), "view", str(recording), "--screenshot", str(out)],
+                          env={**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}, capture_output=True,
+                          text=True, timeout=400, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    shot = view.measure(out.read_bytes(), view.PQR_PANEL)
+    assert shot.plotted > 1000 and shot.path > 500, (shot.plotted, shot.path)
 
 
 def test_a_layout_whose_filters_match_nothing_fails_the_same_check(recording: Path, serve,  # type: ignore[no-untyped-def]
                                                                   tmp_path: Path) -> None:
     """The filter style Rerun accepts but matches to nothing (``/**`` inside a path): the plots stay empty,
     which the pixel check sees, while the valid 3D filter still draws the path."""
+    root = "/rollouts/chandelle-vt750-h15000"
     broken = rrb.Blueprint(rrb.Vertical(
         rrb.Spatial3DView(name="3D path", origin="/", contents=["+ /rollouts/**"]),
         rrb.Horizontal(rrb.TimeSeriesView(name="P/Q/R", contents=["+ /rollouts/**/pqr/**"]),
-                       rrb.TimeSeriesView(name="controls", contents=["+ /rollouts/**/controls/**"])),
-        row_shares=[3, 2]), auto_views=False)
+                       rrb.TimeSeriesView(name="controls", contents=[f"+ {root}/controls/**"]),
+                       rrb.TimeSeriesView(name="lambda", contents=[f"+ {root}/lambda"])),
+        row_shares=[3, 2]), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"), auto_views=False)
     layout = tmp_path / "broken.rbl"
     broken.save("pilotcore-cdagger", str(layout))
     port, viewer = serve(lambda port: view.command([recording], [layout], web=True, port=port))
     shot = _screenshot_when_drawn(port, viewer, "broken-filter.png")
-    assert shot.path > 500
-    assert shot.plotted < 100, f"a layout that matches nothing shows {shot.plotted} series pixels"  # measured: 0
+    in_panel = view.measure(shot.png, view.PQR_PANEL)
+    assert shot.path > 500 and shot.plotted > 1000, "the valid controls panel draws"
+    assert in_panel.plotted < 100, f"a P/Q/R filter that matches nothing shows {in_panel.plotted} pixels there"
 
 
 def test_prefect_ui_lists_a_flow_run(tmp_path: Path) -> None:

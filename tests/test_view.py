@@ -113,6 +113,20 @@ def test_two_picked_rollouts_from_two_iterations_are_copied_into_one_comparison(
     assert names[:4] == ["3D paths", "p (rad/s)", "q (rad/s)", "r (rad/s)"]
 
 
+def test_compared_files_of_the_same_name_get_distinct_labels(tmp_path: Path) -> None:
+    one = write_recording(tmp_path / "cdagger" / "chandelle" / "iter_2.rrd", "cdagger", [("r", flight(), "x")])
+    two = write_recording(tmp_path / "dagger" / "chandelle" / "iter_2.rrd", "dagger", [("r", flight(), "y")])
+    assert view.labels([(one, "/rollouts/r"), (two, "/rollouts/r")]) == ["cdagger-chandelle-iter_2-r",
+                                                                       "dagger-chandelle-iter_2-r"]
+
+
+def test_a_file_that_is_not_a_recording_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "bad.rrd").write_bytes(b"not a recording")
+    result = CliRunner().invoke(app, ["view", str(tmp_path / "bad.rrd"), "--blueprint-out", str(tmp_path / "l.rbl")])
+    assert result.exit_code == 2 and "not a readable Rerun recording" in result.output
+    assert "Traceback" not in result.output
+
+
 def test_one_picked_rollout_lays_out_that_rollout_only(tmp_path: Path) -> None:
     files = stage_files(tmp_path)
     groups = view.read_contents([files["it1"]])
