@@ -838,6 +838,43 @@ def serve_command(
     serve_deployments(str(repo.resolve()))
 
 
+@app.command("airframes")
+@_friendly_errors
+def airframes_command(
+    aircraft: Annotated[str, typer.Option("--aircraft", help="Comma-separated: source, target, jsbsim:<model>.")]
+    = "source,target,jsbsim:T38,jsbsim:f15,jsbsim:A4,jsbsim:F4N",
+    models: Annotated[Path, typer.Option("--models", help="The source policies, one folder per maneuver.")]
+    = Path("models/cdagger"),
+    out: Annotated[Path, typer.Option("--out", help="The table (Markdown; JSON beside it).")]
+    = Path("reports/airframes.md"),
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """The synthetic pilot's demonstrations on each aircraft, then zero-shot, TL and from-scratch from one of
+    them at the demo trim: PQR-MSE and completion."""
+    import sys
+
+    from pilotcore.stages import airframes
+    from pilotcore.stages.project import load_params
+
+    project = load_params(params)
+    names = [a.strip() for a in aircraft.split(",") if a.strip()]
+    for name in names:  # refuse a bad name before hours of work
+        make_aircraft_checked(name, project)
+    for maneuver in project.demos.maneuvers:
+        if not (models / maneuver / "card.json").exists():
+            raise PilotcoreError(f"--models: no policy for {maneuver} in {models} (run dvc repro first)")
+    records = airframes.run(project, names, models)
+    command = "pilot airframes " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pilot airframes"
+    typer.echo(str(airframes.write(records, out, command)))
+
+
+def make_aircraft_checked(name: str, project: Any) -> None:
+    """Build the aircraft ``name`` once (a bad model name or a model without stick inputs: one line)."""
+    from pilotcore.aircraft.factory import make_aircraft
+
+    make_aircraft(name, project.fleet).reset_to(project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
+
+
 @app.command("view")
 @_friendly_errors
 def view_command(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,8 @@ from typer.testing import CliRunner
 from flows.cli import app
 from pilotcore.data.io import read_metadata
 from pilotcore.data.schema import OBSERVATION_COLUMNS
+
+BIN = Path(sys.executable).parent
 
 runner = CliRunner()
 TRIM_KEYS = {"converged", "throttle", "elevator_deg", "aileron_deg", "rudder_deg", "alpha_rad", "beta_rad",
@@ -154,3 +158,20 @@ def test_bad_command_line_values_are_one_line_without_traceback(args: list[str],
     assert result.exit_code == 2, result.output
     assert message in result.stderr and "Traceback" not in result.output
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(("aircraft", "vt", "expected"), [
+    ("jsbsim:nope", 750, "no JSBSim model 'nope' in the installed jsbsim"),
+    ("jsbsim:ball", 750, "jsbsim:ball: no fcs/throttle-cmd-norm (pilotcore flies aircraft with a throttle"),
+    ("jsbsim:T38", 1500, "jsbsim:T38: cannot trim at vt=1500 ft/s h=15000 ft"),
+])
+def test_an_aircraft_that_cannot_fly_a_demo_is_one_line(tmp_path: Path, aircraft: str, vt: int, expected: str) -> None:
+    """An unknown JSBSim model, a model without the stick inputs, a trim the aircraft cannot hold: one line
+    (JSBSim's own printing silenced), exit 2, nothing written."""
+    out = tmp_path / "demo.parquet"
+    result = subprocess.run([str(BIN / "pilot"), "demos", "record", "--maneuver", "split_s", "--vt-fps", str(vt),
+                             "--h-ft", "15000", "--out", str(out), "--aircraft", aircraft],
+                            capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 2 and expected in result.stderr, result.stdout + result.stderr
+    assert len((result.stdout + result.stderr).strip().splitlines()) == 1 and not out.exists()

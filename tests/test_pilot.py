@@ -77,3 +77,48 @@ def test_assessment_rejects_a_maneuver_not_flown(project) -> None:  # type: igno
     verdict = maneuvers.assess(maneuvers.SPLIT_S, np.array(rows))
     assert not verdict.completed
     assert any("heading change" in r for r in verdict.reasons)
+
+
+OTHER_JETS = ["jsbsim:T38", "jsbsim:A4", "jsbsim:F4N"]
+
+
+@pytest.mark.parametrize("aircraft", OTHER_JETS)
+@pytest.mark.parametrize("maneuver", ["split_s", "chandelle"])
+def test_pilot_flies_other_jets_after_feeling_them_out(project, aircraft: str, maneuver: str) -> None:  # type: ignore[no-untyped-def]
+    """Each demo trim, the completion criteria unchanged; without adaptation the T-38, A-4 and F-4 fail the
+    Split-S (it loses the heading or the ground), so the adaptation is what flies them."""
+    for vt, h in project.demos.trims():
+        flight = fly(make_aircraft(aircraft, project.fleet), maneuvers.get(maneuver), vt, h, project.demos.pilot,
+                     seed=5, control_dt_s=project.demos.sample_dt_s)
+        assert flight.assessment.completed, (aircraft, maneuver, vt, h, flight.assessment.reasons, flight.departed)
+    if maneuver == "split_s":
+        fixed = dataclasses.replace(project.demos.pilot, adapt=False)
+        flight = fly(make_aircraft(aircraft, project.fleet), maneuvers.SPLIT_S, 750.0, 15_000.0, fixed, seed=5)
+        assert not flight.assessment.completed
+
+
+@pytest.mark.parametrize("aircraft", ["target", "source"])
+def test_the_f16s_are_flown_exactly_as_without_adaptation(project, aircraft: str) -> None:  # type: ignore[no-untyped-def]
+    fixed = dataclasses.replace(project.demos.pilot, adapt=False)
+    for maneuver in ("split_s", "chandelle"):
+        adapted = fly(make_aircraft(aircraft, project.fleet), maneuvers.get(maneuver), 650.0, 14_000.0,
+                      project.demos.pilot, seed=3)
+        plain = fly(make_aircraft(aircraft, project.fleet), maneuvers.get(maneuver), 650.0, 14_000.0, fixed, seed=3)
+        assert np.array_equal(adapted.table, plain.table)
+
+
+def test_familiarisation_measures_the_airframe(project) -> None:  # type: ignore[no-untyped-def]
+    """The reference numbers are what it measures on JSBSim's F-16; the T-38 answers the stick in pitch about
+    a quarter as much (measured 0.78 against 3.42 rad/s per unit stick), so it gets more stick and a steered
+    pull-through; its roll answers like the F-16's, so roll keeps the F-16's gain."""
+    from pilotcore.control.pilot import familiarise, stick_gains
+
+    f16 = familiarise(make_aircraft("target", project.fleet), 750.0, 15_000.0)
+    reference = project.demos.pilot.reference_airframe
+    assert (f16.roll_rps_per_stick, f16.pitch_rps_per_stick) == pytest.approx(reference[:2], abs=0.01)
+    assert f16.trim_throttle == pytest.approx(reference[3], abs=0.001)
+    assert stick_gains(project.demos.pilot, f16)[0].tolist() == [1.0, 1.0, 1.0]
+    t38 = familiarise(make_aircraft("jsbsim:T38", project.fleet), 750.0, 15_000.0)
+    assert t38.pitch_rps_per_stick == pytest.approx(0.78, abs=0.02)
+    gains, steer = stick_gains(project.demos.pilot, t38)
+    assert gains[0] == 1.0 and gains[1] == pytest.approx(3.42 / 0.78, rel=0.05) and steer

@@ -63,6 +63,9 @@ class PilotConfig:
     sluggish_ratio: float = 1.25
     """An axis whose response per unit stick is below the reference's divided by this gets more stick in
     proportion; a slow pitch response also makes the pilot hold the wings and steer the track through a pull."""
+    overdrive: float = 1.15
+    """On an axis that gets more stick, a little more than the response ratio asks for (a pilot new to a sluggish
+    aircraft moves the stick further than needed rather than less)."""
     track_gain: float = 1.0
     """Bank offset (deg) per degree the track has wandered while holding the wings through a pull-through."""
     adapt: bool = True
@@ -105,6 +108,8 @@ class Airframe:
     """Dynamic pressure at the trim the responses were measured at."""
 
 
+REFERENCE_TRIM = (750.0, 15000.0)
+"""Where :attr:`PilotConfig.reference_airframe` was measured (ft/s, ft)."""
 PROBE_STICK = 0.05
 PROBE_S = 1.0
 
@@ -149,10 +154,11 @@ def stick_gains(config: PilotConfig, airframe: Airframe | None) -> tuple[FloatAr
     F-16s are flown exactly as without adaptation."""
     if airframe is None:
         return np.ones(3), False
-    reference = np.asarray(config.reference_airframe[:3]) * airframe.qbar_psf / config.reference_qbar_psf
+    reference = np.asarray(config.reference_airframe[:3]) * airframe.qbar_psf / _qbar_psf(*REFERENCE_TRIM)
     measured = np.array([airframe.roll_rps_per_stick, airframe.pitch_rps_per_stick, airframe.yaw_rps_per_stick])
     ratio = reference / np.maximum(measured, 1e-3)
-    return np.where(ratio > config.sluggish_ratio, np.minimum(ratio, 8.0), 1.0), bool(ratio[1] > config.sluggish_ratio)
+    boosted = np.minimum(ratio * config.overdrive, 8.0)
+    return np.where(ratio > config.sluggish_ratio, boosted, 1.0), bool(ratio[1] > config.sluggish_ratio)
 
 
 class SyntheticPilot:
