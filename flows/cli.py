@@ -907,7 +907,7 @@ def view_command(
     folder = view.cache_folder()
     plan = view.plan(files, rollout or [], folder, screenshot=screenshot is not None, layout_out=blueprint_out)
     if blueprint_out is not None:
-        typer.echo(f"wrote {', '.join(map(str, plan.layouts))} for {len(files)} recording(s)")
+        typer.echo(f"wrote {', '.join(map(str, plan.layouts))} for {', '.join(map(str, plan.recordings))}")
         return
     if screenshot is not None:  # on free ports, whatever --port says: another viewer may hold that one
         shot = view.screenshot(plan, screenshot, view.free_port_pair(), folder)

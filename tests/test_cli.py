@@ -175,3 +175,11 @@ def test_an_aircraft_that_cannot_fly_a_demo_is_one_line(tmp_path: Path, aircraft
                             capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 2 and expected in result.stderr, result.stdout + result.stderr
     assert len((result.stdout + result.stderr).strip().splitlines()) == 1 and not out.exists()
+
+
+@pytest.mark.unit
+def test_airframes_refuses_an_unknown_aircraft_before_any_work(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["airframes", "--aircraft", "target,jsbsim:nope", "--out",
+                                      str(tmp_path / "a.md")])
+    assert result.exit_code == 2 and "no JSBSim model 'nope'" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "a.md").exists()

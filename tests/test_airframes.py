@@ -1,0 +1,33 @@
+"""Other airframes: the transfer stage's project with another jet as target, and the table of results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pilotcore.stages import airframes
+from pilotcore.stages.project import load_params
+
+pytestmark = pytest.mark.unit
+
+
+def test_another_jet_becomes_the_target_at_the_demo_trim_only(repo_root: Path) -> None:
+    project = load_params(repo_root / "params.yaml")
+    target = airframes.as_target(project, "jsbsim:T38")
+    assert target.fleet.targets["target"].model == "T38" and not target.fleet.targets["target"].fbw_override
+    assert target.fleet.targets["updated_target"] == project.fleet.targets["updated_target"]
+    assert list(target.sweep.grid.points()) == [(750.0, 15000.0)]
+    assert target.evaluate.off_grid_trims == 0 and target.tl.weight_sweep == ()
+    assert airframes.as_target(project, "target").fleet.targets == project.fleet.targets
+
+
+def test_the_table_has_a_row_per_aircraft_and_maneuver() -> None:
+    flight = {"maneuver": "split_s", "vt_fps": 750.0, "h_ft": 15000.0, "completed": True,
+              "heading_change_deg": 176.0, "exit_bank_deg": -2.0, "altitude_change_ft": -10603.0}
+    scores = {p: {"pqr_mse": 0.0123, "completed": p == "tl", "terminated_reason": ""} for p in airframes.POLICIES}
+    records = [{"aircraft": "jsbsim:T38", "pilot": [flight], "transfer": {"split_s": scores}},
+               {"aircraft": "source", "pilot": [flight | {"completed": False}], "transfer": {}}]
+    text = airframes.markdown(records, "pilot airframes")
+    assert "| jsbsim:T38 | ✓ 176° / -2° / -10,603 ft |" in text and "| source | ✗ 176°" in text
+    assert "| jsbsim:T38 | split_s | 0.0123 ✗ | 0.0123 ✓ | 0.0123 ✗ |" in text
