@@ -36,3 +36,7 @@ sweep:
     h_ft: [15000.0, 17500.0, 20000.0]
 evaluate:
   envelope_h_ft: [15000.0, 20000.0]
+# Replicated by the NDI expert at 900 ft/s, the T-38's Split-S pushes to -5.02 g: X_stable must hold it.
+cdagger:
+  stable:
+    nz_min_g: -6.0
