@@ -28,6 +28,16 @@ def _command(words: list[str]) -> Any:
 
 def test_stage_commands_default_to_the_paths_of_dvc_yaml(repo_root: Path) -> None:
     stages = yaml.safe_load((repo_root / "dvc.yaml").read_text())["stages"]
+    params = yaml.safe_load((repo_root / "params.yaml").read_text())
+
+    def resolved(value: str) -> str:  # dvc.yaml's ${section.key}: the value params.yaml gives it
+        if not (value.startswith("${") and value.endswith("}")):
+            return value
+        node = params
+        for key in value[2:-1].split("."):
+            node = node[key]
+        return str(node)
+
     checked = 0
     for name, stage in stages.items():
         words = shlex.split(stage["cmd"])
@@ -42,7 +52,7 @@ def test_stage_commands_default_to_the_paths_of_dvc_yaml(repo_root: Path) -> Non
                 i += 1
                 continue
             assert word in options, f"{name}: {word} is not an option of `pilot {command.name}`"
-            value = rest[i + 1]
+            value = resolved(rest[i + 1])
             default = options[word].default
             if name != "dagger" and word not in ("--params", "--method"):  # dagger is cdagger with its own outputs
                 assert str(default) == value, f"{name}: {word} defaults to {default}, dvc.yaml passes {value}"
