@@ -109,7 +109,8 @@ def test_the_f16s_are_flown_exactly_as_without_adaptation(project, aircraft: str
 
 def test_familiarisation_measures_the_airframe(project) -> None:  # type: ignore[no-untyped-def]
     """The reference numbers are what it measures on JSBSim's F-16; the T-38 answers the stick in pitch about
-    a quarter as much (measured 0.78 against 3.42 rad/s per unit stick), so it gets more stick and a steered
+    a quarter as much (measured 0.78 against 3.42 rad/s per unit stick), so it gets that much more stick (and the
+    overdrive) and a steered
     pull-through; its roll answers like the F-16's, so roll keeps the F-16's gain."""
     from pilotcore.control.pilot import familiarise, stick_gains
 
@@ -121,4 +122,5 @@ def test_familiarisation_measures_the_airframe(project) -> None:  # type: ignore
     t38 = familiarise(make_aircraft("jsbsim:T38", project.fleet), 750.0, 15_000.0)
     assert t38.pitch_rps_per_stick == pytest.approx(0.78, abs=0.02)
     gains, steer = stick_gains(project.demos.pilot, t38)
-    assert gains[0] == 1.0 and gains[1] == pytest.approx(3.42 / 0.78, rel=0.05) and steer
+    overdrive = project.demos.pilot.overdrive
+    assert gains[0] == 1.0 and gains[1] == pytest.approx(3.42 / 0.78 * overdrive, rel=0.05) and steer
