@@ -257,3 +257,19 @@ def test_an_incomplete_flight_is_not_written(tmp_path: Path, repo_root: Path) ->
     assert result.exit_code == 2
     assert "did not complete split_s" in result.stderr and "nothing written" in result.stderr
     assert not out.exists()
+
+
+@pytest.mark.data
+def test_shipped_t38_demos_pass_validation(repo_root: Path) -> None:
+    """The T-38 profile's set, flown by the pilot on JSBSim's T-38 (``pilot demos record-set --profile
+    params-t38.yaml``): every demo maneuver at every demo trim, valid and completed."""
+    from pilotcore.data.io import read_metadata
+
+    demos = sorted((repo_root / "datasets" / "demos-t38").glob("*.parquet"))
+    assert len(demos) == 6, "run `dvc pull datasets.dvc` (make test does)"
+    result = runner.invoke(app, ["demos", "validate", str(repo_root / "datasets" / "demos-t38"),
+                                 "--params", str(repo_root / "params.yaml")])
+    assert result.exit_code == 0, result.output
+    for path in demos:
+        meta = read_metadata(path)
+        assert meta["aircraft"] == "jsbsim:T38" and meta["completed"] is True, path
