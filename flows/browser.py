@@ -30,6 +30,18 @@ from pilotcore.errors import PilotcoreError
 WINDOW = (1600, 1000)
 
 
+def stop_group(process: subprocess.Popen[bytes]) -> None:
+    """SIGTERM to a process started with ``start_new_session=True`` and its children, SIGKILL after 10 s."""
+    try:
+        os.killpg(process.pid, signal.SIGTERM)
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    except ProcessLookupError:
+        pass  # already gone
+
+
 def chromium_binary() -> str | None:
     """The Chromium to drive: ``PILOT_CHROMIUM``, else ``chromium`` or ``chromium-browser`` on PATH."""
     named = os.environ.get("PILOT_CHROMIUM")
@@ -136,14 +148,7 @@ class Browser:
 
     def _stop(self) -> None:
         """Chromium and its renderer and GPU processes (one process group); then its profile folder."""
-        try:
-            os.killpg(self._process.pid, signal.SIGTERM)
-            self._process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(self._process.pid, signal.SIGKILL)
-            self._process.wait()
-        except ProcessLookupError:
-            pass
+        stop_group(self._process)
         shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self) -> Browser:

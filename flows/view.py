@@ -22,7 +22,6 @@ import hashlib
 import io
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -33,9 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import httpx
 import numpy as np
 
-from flows.browser import Browser
+from flows.browser import Browser, stop_group
 from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 from pilotcore.record import (
@@ -424,21 +424,7 @@ def screenshot(view: Plan, out: Path, port: int, folder: Path, timeout_s: float 
     return shot
 
 
-def stop_group(process: subprocess.Popen[bytes]) -> None:
-    """SIGTERM to the process group, SIGKILL after 10 s."""
-    try:
-        os.killpg(process.pid, signal.SIGTERM)
-        process.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
-    except ProcessLookupError:
-        pass
-
-
 def _wait_for_server(port: int, viewer: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
-    import httpx
-
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if viewer.poll() is not None:

@@ -7,7 +7,6 @@ check fails), and the Prefect UI lists a flow run. Screenshots are kept in
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -21,7 +20,7 @@ import pytest
 import rerun.blueprint as rrb
 
 from flows import view
-from flows.browser import Browser, chromium_binary, page_screenshot
+from flows.browser import Browser, chromium_binary, page_screenshot, stop_group
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.record import write_recording
 
@@ -30,16 +29,6 @@ pytestmark = [pytest.mark.system,
                                  "Debian's chromium as root; or set PILOT_CHROMIUM)")]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 BIN = Path(sys.executable).parent
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
-    with socket.socket() as s:  # the web viewer's data server takes the next port
-        if s.connect_ex(("127.0.0.1", port + 1)) == 0:
-            return _free_port()
-    return port
 
 
 def _wait(predicate: Callable[[], bool], seconds: float, what: str) -> None:
@@ -92,7 +81,7 @@ def serve() -> Iterator[Callable[[Callable[[int], list[str]]], tuple[int, subpro
     started: list[subprocess.Popen[bytes]] = []
 
     def start(command: Callable[[int], list[str]]) -> tuple[int, subprocess.Popen[bytes]]:
-        port = _free_port()
+        port = view.free_port_pair()
         process = subprocess.Popen(command(port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                    start_new_session=True)
         started.append(process)
@@ -100,7 +89,7 @@ def serve() -> Iterator[Callable[[Callable[[int], list[str]]], tuple[int, subpro
 
     yield start
     for process in started:
-        view.stop_group(process)
+        stop_group(process)
 
 
 def test_pilot_view_web_draws_the_series_and_the_path(recording: Path, serve, tmp_path: Path,  # type: ignore[no-untyped-def]
@@ -146,7 +135,7 @@ def test_a_layout_whose_filters_match_nothing_fails_the_same_check(recording: Pa
 
 
 def test_prefect_ui_lists_a_flow_run(tmp_path: Path) -> None:
-    port = _free_port()
+    port = view.free_port_pair()
     api = f"http://127.0.0.1:{port}/api"
     env = {**os.environ, "PREFECT_HOME": str(tmp_path / "prefect"), "PREFECT_API_URL": api,
            "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PREFECT_UI_ENABLED": "true"}
@@ -164,4 +153,4 @@ def test_prefect_ui_lists_a_flow_run(tmp_path: Path) -> None:
         text = page_screenshot(f"http://127.0.0.1:{port}/runs", ARTIFACTS / "prefect-ui-runs.png", run_name)
         assert "pilot-ui-check" in text and run_name in text and "Completed" in text
     finally:
-        view.stop_group(server)
+        stop_group(server)

@@ -135,10 +135,10 @@ def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list
         rec = rr.RecordingStream(application_id(stage), recording_id=f"{stage}-{path.stem}")
         rec.save(str(tmp))
         rec.send_recording_name(f"{stage} {path.stem}")
+        runs = sorted({entity.rsplit("/", 1)[0] for entity in curves})
         for entity, (episodes, values) in curves.items():
             if len(episodes):
-                colour = TRAINING_COLORS[sorted({e.rsplit("/", 1)[0] for e in curves}).index(entity.rsplit("/", 1)[0])
-                                         % len(TRAINING_COLORS)]
+                colour = TRAINING_COLORS[runs.index(entity.rsplit("/", 1)[0]) % len(TRAINING_COLORS)]
                 rec.log(f"training/{entity}", rr.SeriesLines(names=[entity], widths=[2.0], colors=[colour]),
                         static=True)
                 rec.send_columns(f"training/{entity}", indexes=[rr.TimeColumn(timeline, sequence=episodes)],
