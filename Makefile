@@ -27,12 +27,13 @@ pipeline: install
 	dvc pull --quiet datasets.dvc
 	infra/with-prefect-server dvc repro
 
-# The paper profile: params-paper.yaml as a DVC experiment in a temporary workspace (params.yaml is never
-# rewritten). Its results: `dvc exp show`; bring them into the workspace with `dvc exp apply <name>`.
+# The paper profile: params-paper.yaml as the DVC experiment paper-seed-<SEED> in a temporary workspace
+# (params.yaml is never rewritten); its tables, metrics, command, machine and stage times go to
+# reports/paper-profile/seed-<SEED>/. `make pipeline-paper SEED=1` runs the next seed.
+SEED ?= 0
 pipeline-paper: install
 	dvc pull --quiet datasets.dvc
-	set -f; infra/with-prefect-server dvc exp run --temp --name paper-$$(date +%Y%m%d-%H%M%S) \
-	  $$(pilot profile params-paper.yaml)
+	infra/with-prefect-server pilot profile-run params-paper.yaml --seed $(SEED)
 
 # The T-38 profile: the same pipeline with JSBSim's T-38 as the target (params-t38.yaml, its demonstrations in
 # datasets/demos-t38), as a DVC experiment in a temporary workspace.

@@ -25,11 +25,13 @@ bc:
   bf16: true
 
 cdagger:
-  # 3 iterations of 3 epochs on at most 8,000 windows each (about 45 s of training per iteration; the gain
-  # search flies 6 x 56 aircraft), for C-DAgger and DAgger alike.
+  # 3 iterations of up to 8 epochs (early stopping on the validation loss, bc.patience) on 10,000 windows drawn
+  # afresh from the aggregate each iteration, for C-DAgger and DAgger alike. 3 epochs on 8,000 windows left the
+  # Split-S on 11 % of the grid; the gain search (6 x 56 aircraft, about 240 ms per policy call) costs more than
+  # this training.
   iterations: 3
-  epochs_per_iteration: 3
-  max_train_windows: 8000
+  epochs_per_iteration: 8
+  max_train_windows: 10000
 
 tl:
   # From scratch the whole 1.1 M-parameter model trains (about 1 s per epoch of the one demo): 60 epochs.

@@ -1025,6 +1025,34 @@ def profile_command(
     for key, value in _leaves(dict(read_yaml(overlay))):
         typer.echo(f"-S {params}:{key}={json.dumps(value, separators=(',', ':'))}")
 
+@app.command("profile-run")
+@_friendly_errors
+def profile_run_command(
+    overlay: Annotated[Path, typer.Argument(help="A profile: a params overlay such as params-paper.yaml.")],
+    seed: Annotated[int, typer.Option("--seed", help="The learning seed (bc, cdagger, tl and adapt alike).")] = 0,
+    out: Annotated[Path | None, typer.Option("--out", help="Where its tables, metrics and run record go "
+                                             "(default reports/<profile>-profile/seed-<seed>).")] = None,
+    params: ParamsOption = Path("params.yaml"),
+) -> None:
+    """Run the pipeline on a profile with one learning seed as a temporary DVC experiment
+    (``<profile>-seed-<seed>``), timing each stage and the peak memory; its tables and metrics, the command, the
+    machine and the times go to ``--out`` (``make pipeline-paper SEED=1``)."""
+    from flows.experiments import run_profile
+    from pilotcore.stages.project import load_params, read_yaml
+
+    if not overlay.is_file():
+        raise PilotcoreError(f"{overlay}: no such profile file")
+    if seed < 0:
+        raise PilotcoreError(f"--seed: must be 0 or more, got {seed}")
+    load_params(params, overlay)
+    settings = [arg for key, value in _leaves(dict(read_yaml(overlay)))
+                for arg in ("-S", f"{params}:{key}={json.dumps(value, separators=(',', ':'))}")]
+    name = overlay.stem.removeprefix("params-")
+    target = out or Path("reports") / f"{name}-profile" / f"seed-{seed}"
+    command = f"pilot profile-run {overlay} --seed {seed}" + (f" --out {out}" if out else "")
+    run_profile(overlay, seed, target, settings, command=command)
+
+
 @app.command("dvc-deps")
 @_friendly_errors
 def dvc_deps_command(

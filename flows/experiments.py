@@ -9,8 +9,10 @@ had not finished.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -120,3 +122,145 @@ def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None,
             except PilotcoreError:
                 continue  # a stage the pipeline does not have
     return commit or "", out
+
+
+STAGE_LINE = re.compile(r"^\s*(running stage|stage) '([^':]+)'", re.IGNORECASE)
+"""DVC's announcement of a stage: ``Running stage 'bc':`` or ``Stage 'trim' didn't change, skipping``."""
+
+
+def machine() -> dict[str, Any]:
+    """What ran it: the CPU model, its cores, the memory, the OS and Python (for a run's record)."""
+    import platform
+
+    import psutil
+
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return {"cpu": model, "cores": os.cpu_count() or 1, "memory_gib": round(psutil.virtual_memory().total / 2**30, 1),
+            "system": f"{platform.system()} {platform.release()}", "python": platform.python_version()}
+
+
+class PeakMemory:
+    """The peak of the summed resident memory of a process and all its children, sampled every ``every_s``."""
+
+    def __init__(self, pid: int, every_s: float = 1.0) -> None:
+        import threading
+
+        self.pid, self.every_s, self.peak_bytes = pid, every_s, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+
+    def _sample(self) -> None:
+        import psutil
+
+        try:
+            root = psutil.Process(self.pid)
+        except psutil.NoSuchProcess:
+            return
+        while not self._stop.is_set():
+            total = 0
+            with contextlib.suppress(psutil.Error):
+                for proc in [root, *root.children(recursive=True)]:
+                    with contextlib.suppress(psutil.Error):
+                        total += proc.memory_info().rss
+            self.peak_bytes = max(self.peak_bytes, total)
+            self._stop.wait(self.every_s)
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._thread.join()
+        return self.peak_bytes
+
+
+def stage_times(events: list[tuple[float, str, bool]], end: float) -> list[dict[str, Any]]:
+    """Per stage in the order DVC ran them: whether it ran (False: unchanged, taken from the cache) and its wall
+    time, from the moments DVC announced each stage (``events``: (time, stage, ran)) to the next or ``end``."""
+    rows = []
+    for i, (at, stage, ran) in enumerate(events):
+        until = events[i + 1][0] if i + 1 < len(events) else end
+        rows.append({"stage": stage, "ran": ran, "wall_s": round(until - at, 1)})
+    return rows
+
+
+def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: Path = Path("."),
+                command: str = "") -> dict[str, Any]:
+    """The pipeline on a profile (``settings``: its ``-S key=value`` options, :func:`flows.cli` ``profile``) with
+    every learning seed set to ``seed``, as the temporary DVC experiment ``<profile>-seed-<seed>``; its output
+    streamed, each stage's wall time and the peak memory of the whole process tree measured. Its tables
+    (``reports/results.md``) and metrics are copied from the experiment into ``out`` with ``run.md``/``run.json``:
+    the command, the machine, the commit, the wall time, the peak memory and the per-stage times."""
+    import psutil  # noqa: F401  (fail before an hour's run, not after it)
+
+    from pilotcore.data.io import atomic_path, write_json
+
+    name = f"{overlay.stem.removeprefix('params-')}-seed-{seed}"
+    seeded = [arg for section in SEEDED_SECTIONS for arg in ("-S", f"{section}.seed={seed}")]
+    argv = [sys.executable, "-m", "dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]
+    commit = _git("rev-parse", "HEAD", cwd=repo).strip()
+    print(f"[profile] {name}: dvc exp run --temp on {commit[:7]}", file=sys.stderr, flush=True)
+    started_at, start = time.strftime("%Y-%m-%d %H:%M:%S %Z"), time.perf_counter()
+    process = subprocess.Popen(argv, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    memory = PeakMemory(process.pid)
+    events: list[tuple[float, str, bool]] = []
+    assert process.stdout is not None
+    for line in process.stdout:
+        sys.stdout.write(line)
+        sys.stdout.flush()
+        found = STAGE_LINE.search(line)
+        if found:
+            stage, ran = found.group(2), found.group(1).lower() == "running stage"
+            if not events or events[-1][1] != stage:
+                events.append((time.perf_counter(), stage, ran))
+    code = process.wait()
+    end = time.perf_counter()
+    peak = memory.stop()
+    wall = end - start
+    if code:
+        raise PilotcoreError(f"{name}: dvc exp run failed (exit {code}) after {wall / 60:.1f} min; nothing written "
+                             f"to {out} (the stages it finished are in DVC's run cache: run it again to resume)")
+    ref = experiment_refs(repo).get(name)
+    if ref is None:
+        raise PilotcoreError(f"{name}: dvc exp run finished but no experiment of that name on {commit[:7]}")
+    record = {"profile": str(overlay), "seed": seed, "experiment": name, "experiment_ref": ref, "commit": commit,
+              "command": command or " ".join(["dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]),
+              "started": started_at, "wall_s": round(wall, 1), "peak_memory_gib": round(peak / 2**30, 2),
+              "machine": machine(), "torch_threads": os.environ.get("PILOT_TORCH_THREADS", ""),
+              "stages": [{**row, "wall_s": row["wall_s"] if row["ran"] else 0.0}
+                         for row in stage_times(events, end)]}
+    (out / "metrics").mkdir(parents=True, exist_ok=True)
+    for stage in STAGE_METRICS:
+        with contextlib.suppress(PilotcoreError):
+            text = _git("show", f"{ref}:metrics/{stage}.json", cwd=repo)
+            with atomic_path(out / "metrics" / f"{stage}.json") as tmp:
+                tmp.write_text(text)
+    with atomic_path(out / "results.md") as tmp:
+        tmp.write_text(_git("show", f"{ref}:reports/results.md", cwd=repo))
+    write_json(record, out / "run.json")
+    with atomic_path(out / "run.md") as tmp:
+        tmp.write_text(run_markdown(record))
+    print(f"[profile] {name}: done in {wall / 60:.1f} min, peak memory {peak / 2**30:.2f} GiB; {out}",
+          file=sys.stderr, flush=True)
+    return record
+
+
+def run_markdown(record: dict[str, Any]) -> str:
+    """A run's record as a page: command, machine, wall time, peak memory, per-stage times."""
+    m = record["machine"]
+    lines = [f"# {record['experiment']}", "",
+             f"- command: `{record['command']}`",
+             f"- profile: `{record['profile']}`, learning seed {record['seed']} (`bc`, `cdagger`, `tl`, `adapt`)",
+             f"- commit: `{record['commit'][:12]}`; DVC experiment `{record['experiment_ref']}`",
+             f"- machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB, {m['system']}, Python {m['python']}",
+             f"- started {record['started']}; wall time {record['wall_s'] / 60:.1f} min ({record['wall_s']:.0f} s); "
+             f"peak memory {record['peak_memory_gib']:.2f} GiB (resident, the whole process tree)", "",
+             "| stage | ran | wall time |", "|---|---|---|"]
+    for row in record["stages"]:
+        lines.append(f"| {row['stage']} | {'yes' if row['ran'] else 'no (unchanged, from the cache)'} | "
+                     f"{row['wall_s'] / 60:.1f} min |")
+    lines += ["", "Tables: [results.md](results.md); metrics: [metrics/](metrics/).", ""]
+    return "\n".join(lines)

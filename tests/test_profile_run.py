@@ -1,0 +1,89 @@
+"""``pilot profile-run``: a profile with one seed as a real temporary DVC experiment on a small pipeline; its
+tables, metrics and run record (command, machine, stage times, peak memory) copied out of the experiment."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from flows.experiments import STAGE_LINE, run_profile, stage_times
+
+STAGE = """import json, os, sys, time, yaml
+p = yaml.safe_load(open("params.yaml"))
+s = p["cdagger"]["seed"]
+assert all(p[k]["seed"] == s for k in ("bc", "tl", "adapt"))
+blob = bytearray(p["work"]["megabytes"] * 2**20)  # held while it sleeps: the peak memory sees it
+time.sleep(1.5)
+os.makedirs("metrics", exist_ok=True)
+os.makedirs("reports", exist_ok=True)
+json.dump({"split_s": {"final": {"pqr_mse": 0.001 * (1 + s), "megabytes": len(blob) // 2**20}}},
+          open("metrics/cdagger.json", "w"))
+open("reports/results.md", "w").write(f"# Results\\n\\nseed {s}, {p['work']['megabytes']} MB\\n")
+"""
+
+
+def _git(cwd: Path, *args: str) -> None:
+    subprocess.run(["git", *args], cwd=cwd, check=True, capture_output=True)
+
+
+@pytest.fixture
+def repo(tmp_path: Path) -> Path:
+    root = tmp_path / "repo"
+    root.mkdir()
+    (root / "stage.py").write_text(STAGE)
+    params = {k: {"seed": 0} for k in ("bc", "cdagger", "tl", "adapt")} | {"work": {"megabytes": 1}}
+    (root / "params.yaml").write_text(yaml.safe_dump(params))
+    (root / "params-big.yaml").write_text(yaml.safe_dump({"work": {"megabytes": 300}}))
+    (root / "dvc.yaml").write_text(yaml.safe_dump({"stages": {
+        "prepare": {"cmd": f"{sys.executable} -c \"open('prepared.txt', 'w').write('x')\"",
+                    "outs": [{"prepared.txt": {"cache": False}}]},
+        "learn": {"cmd": f"{sys.executable} stage.py", "deps": ["stage.py", "prepared.txt"],
+                  "params": ["bc.seed", "cdagger.seed", "tl.seed", "adapt.seed", "work.megabytes"],
+                  "metrics": [{"metrics/cdagger.json": {"cache": False}}],
+                  "outs": [{"reports/results.md": {"cache": False}}]}}}))
+    _git(root, "init", "-q")
+    _git(root, "config", "user.email", "test@example.com")
+    _git(root, "config", "user.name", "test")
+    subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=root, check=True)
+    subprocess.run([sys.executable, "-m", "dvc", "repro", "-q"], cwd=root, check=True, capture_output=True)
+    _git(root, "add", "-A")
+    _git(root, "commit", "-qm", "pipeline")
+    return root
+
+
+def test_dvc_stage_announcements_are_read() -> None:
+    assert STAGE_LINE.search("Running stage 'sweep':").group(2) == "sweep"  # type: ignore[union-attr]
+    assert STAGE_LINE.search("Stage 'trim' didn't change, skipping").group(1) == "Stage"  # type: ignore[union-attr]
+    assert STAGE_LINE.search("Reproducing experiment 'paper-seed-0'") is None
+    rows = stage_times([(0.0, "sweep", True), (5.0, "trim", False), (5.5, "bc", True)], end=9.0)
+    assert [(r["stage"], r["ran"], r["wall_s"]) for r in rows] == [("sweep", True, 5.0), ("trim", False, 0.5),
+                                                                   ("bc", True, 3.5)]
+
+
+@pytest.mark.integration
+def test_profile_run_records_tables_metrics_and_times(repo: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(repo)
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    out = repo / "reports" / "big-profile" / "seed-1"
+    settings = ["-S", "params.yaml:work.megabytes=300"]
+    record = run_profile(Path("params-big.yaml"), 1, out, settings, repo, command="pilot profile-run x --seed 1")
+    assert record["experiment"] == "big-seed-1"
+    assert json.loads((out / "metrics" / "cdagger.json").read_text())["split_s"]["final"] == {
+        "pqr_mse": 0.002, "megabytes": 300}
+    assert "seed 1, 300 MB" in (out / "results.md").read_text()
+    run = json.loads((out / "run.json").read_text())
+    stages = {row["stage"]: row for row in run["stages"]}
+    assert stages["prepare"]["ran"] is False and stages["learn"]["ran"] is True
+    assert stages["learn"]["wall_s"] >= 1.5
+    assert 0.3 <= run["peak_memory_gib"] < 4.0  # the stage held 300 MB
+    assert run["machine"]["cores"] >= 1 and run["machine"]["cpu"]
+    page = (out / "run.md").read_text()
+    assert "pilot profile-run x --seed 1" in page and "| learn | yes |" in page
+    # the workspace's params and results are untouched: the run was a temporary experiment
+    assert yaml.safe_load((repo / "params.yaml").read_text())["cdagger"]["seed"] == 0
+    assert "seed 0, 1 MB" in (repo / "reports" / "results.md").read_text()
