@@ -673,6 +673,57 @@ def bench_bc_command(
                f"peak RSS {result['peak_rss_mb']:.0f} MB")
 
 
+@bench_app.command("cdagger")
+@_friendly_errors
+def bench_cdagger_command(
+    profile: Annotated[Path | None, typer.Option("--profile", help="A profile overlay (params-paper.yaml): its "
+                                                 "grid, policy and C-DAgger budget.")] = None,
+    maneuver: Annotated[str, typer.Option("--maneuver", help="The maneuver flown.")] = "chandelle",
+    flight_s: Annotated[float, typer.Option("--flight-seconds", help="Seconds of the reference flown per "
+                                            "rollout measurement (scaled to the whole maneuver).")] = 3.0,
+    train_windows: Annotated[int, typer.Option("--train-windows", help="Windows of the timed training epoch "
+                                               "(0: the profile's per-iteration count).")] = 0,
+    references: ReferencesOption = Path("data/references"),
+    params: ParamsOption = Path("params.yaml"),
+    as_json: JsonOption = False,
+) -> None:
+    """Where one C-DAgger iteration's time goes (gain search, evaluation, retraining) on one thread, with the
+    earlier paper budget (3 epochs on 8,000 windows) and the profile's; bfloat16 inference beside float32."""
+    from pilotcore import maneuvers
+    from pilotcore.bench.cdagger import bench
+    from pilotcore.stages.project import load_params
+
+    if profile is not None and not profile.is_file():
+        raise PilotcoreError(f"--profile: {profile}: no such profile file")
+    if flight_s <= 0.1:
+        raise PilotcoreError(f"--flight-seconds: must be more than 0.1, got {flight_s:g}")
+    if train_windows < 0:
+        raise PilotcoreError(f"--train-windows: must be 0 or more, got {train_windows}")
+    project = load_params(params, profile)
+    result = bench(project, maneuvers.get(maneuver), references, flight_s, train_windows)
+    if as_json:
+        _print_json(result)
+        return
+    count = result["aircraft"]
+    typer.echo(f"{maneuver} ({result['duration_s']:.1f} s, {result['flown_s']:.1f} s flown per measurement), "
+               f"one thread; aircraft: gain search {count['gain_search']}, evaluation {count['evaluation']} + "
+               f"{count['perturbed']}")
+    for name in ("float32", "bfloat16"):
+        row = result[name]
+        typer.echo(f"{name:>9} inference: gain search {row['gain_search_s']:.0f} s, evaluation "
+                   f"{row['evaluation_s']:.0f} s")
+    typer.echo(f"bfloat16 rollouts {result['bfloat16_rollout_speedup']:.2f}x float32 (largest command difference "
+               f"{result['bfloat16_max_command_difference']:.2g}); training {result['training']['windows_per_s']:.0f} "
+               "windows/s")
+    for name in ("before", "after"):
+        row = result[name]
+        typer.echo(f"{name:>6}: {row['epochs_per_iteration']} epochs x {row['max_train_windows']} windows, epoch "
+                   f"{row['epoch_s']:.0f} s, training {row['training_s']:.0f} s, iteration {row['iteration_s']:.0f} s "
+                   f"(training {row['training_share']:.0%})")
+    typer.echo(f"after / before: training {result['after_vs_before_training']:.2f}x, iteration "
+               f"{result['after_vs_before_iteration']:.2f}x")
+
+
 @app.command("cdagger")
 @_friendly_errors
 def cdagger_command(
@@ -1051,6 +1102,32 @@ def profile_run_command(
     target = out or Path("reports") / f"{name}-profile" / f"seed-{seed}"
     command = f"pilot profile-run {overlay} --seed {seed}" + (f" --out {out}" if out else "")
     run_profile(overlay, seed, target, settings, command=command)
+    _write_profile_report(target.parent, name)
+
+
+def _write_profile_report(folder: Path, name: str) -> Path:
+    from pilotcore.data.io import atomic_path, write_json
+    from pilotcore.stages import profile
+
+    runs = profile.read_runs(folder)
+    page = folder / "summary.md"
+    with atomic_path(page) as tmp:
+        tmp.write_text(profile.markdown(runs, f"The {name} profile over seeds"))
+    write_json(profile.summary(runs), folder / "summary.json")
+    typer.echo(f"wrote {page}")
+    return page
+
+
+@app.command("profile-report")
+@_friendly_errors
+def profile_report_command(
+    folder: Annotated[Path, typer.Argument(help="A profile's runs (reports/paper-profile): its seed-<n>/ folders.")],
+) -> None:
+    """The seeds of a profile against the paper's tables (C-DAgger's selected iteration: PQR-MSE and 90 % of the
+    grid; TL: PQR-MSE and completion), with each run's times and memory: ``<folder>/summary.md`` and ``.json``."""
+    if not folder.is_dir():
+        raise PilotcoreError(f"{folder}: no such folder")
+    _write_profile_report(folder, folder.name.removesuffix("-profile"))
 
 
 @app.command("dvc-deps")

@@ -304,3 +304,27 @@ def test_a_stable_set_the_expert_itself_leaves_is_refused_before_any_iteration(s
         cdagger_stage.run_maneuver(narrow, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
                                    tmp_path / "data", tmp_path / "models")
     assert not (tmp_path / "models").exists()
+
+
+def test_bench_cdagger_times_each_part_of_an_iteration_and_both_budgets(setup) -> None:  # type: ignore[no-untyped-def]
+    from pilotcore import maneuvers
+    from pilotcore.bench.cdagger import BEFORE
+    from pilotcore.bench.cdagger import bench as bench_cdagger
+
+    project, _, refs = setup
+    result = bench_cdagger(project, maneuvers.get("chandelle"), refs, flight_s=0.3, train_windows=96)
+    grid = len(project.sweep.grid.points())
+    assert result["aircraft"]["gain_search"] == grid * len(project.cdagger.gain_candidates)
+    assert result["flown_s"] < result["duration_s"]
+    for name in ("float32", "bfloat16"):
+        assert result[name]["gain_search_s"] > 0.0 and result[name]["evaluation_s"] > 0.0
+    # bfloat16 inference is close to the float32 commands, not equal
+    assert 0.0 < result["bfloat16_max_command_difference"] < 0.05
+    after = project.cdagger
+    assert result["after_vs_before_training"] == pytest.approx(
+        after.epochs_per_iteration * after.max_train_windows
+        / (BEFORE["epochs_per_iteration"] * BEFORE["max_train_windows"]))
+    for name in ("before", "after"):
+        row = result[name]
+        assert row["iteration_s"] == pytest.approx(row["gain_search_s"] + row["evaluation_s"] + row["training_s"])
+        assert 0.0 < row["training_share"] < 1.0

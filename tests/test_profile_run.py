@@ -87,3 +87,47 @@ def test_profile_run_records_tables_metrics_and_times(repo: Path, monkeypatch: p
     # the workspace's params and results are untouched: the run was a temporary experiment
     assert yaml.safe_load((repo / "params.yaml").read_text())["cdagger"]["seed"] == 0
     assert "seed 0, 1 MB" in (repo / "reports" / "results.md").read_text()
+
+
+def _seed(folder: Path, seed: int, split_s_grid: float, tl_completed: bool) -> None:
+    run = {"wall_s": 3000.0 + seed, "peak_memory_gib": 2.5, "machine": {"cpu": "Some CPU", "cores": 2},
+           "stages": [{"stage": "sweep", "ran": seed == 0, "wall_s": 60.0 if seed == 0 else 0.0},
+                      {"stage": "cdagger", "ran": True, "wall_s": 1200.0}]}
+    final = {m: {"final": {"iteration": 2, "pqr_mse": 0.001, "completion_rate": grid}}
+             for m, grid in (("split_s", split_s_grid), ("chandelle", 1.0))}
+    tl = {m: {"tl": {"pqr_mse": 0.004, "completed": tl_completed}} for m in ("split_s", "chandelle")}
+    (folder / f"seed-{seed}" / "metrics").mkdir(parents=True)
+    (folder / f"seed-{seed}" / "run.json").write_text(json.dumps(run))
+    (folder / f"seed-{seed}" / "metrics" / "cdagger.json").write_text(json.dumps(final))
+    (folder / f"seed-{seed}" / "metrics" / "tl.json").write_text(json.dumps(tl))
+
+
+def test_profile_report_counts_the_seeds_that_meet_the_papers_numbers(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    folder = tmp_path / "paper-profile"
+    _seed(folder, 0, split_s_grid=0.95, tl_completed=True)
+    _seed(folder, 1, split_s_grid=0.5, tl_completed=False)
+    result = CliRunner().invoke(app, ["profile-report", str(folder)])
+    assert result.exit_code == 0, result.output
+    page = (folder / "summary.md").read_text()
+    # Split-S: 95 % of the grid meets the 90 % goal in seed 0, 50 % misses it in seed 1
+    assert "| split_s | 1 of 2 seeds | 1 of 2 seeds |" in page
+    assert "| chandelle | 2 of 2 seeds | 1 of 2 seeds |" in page  # TL's 0.004 is under the paper's 0.0226
+    assert "| 1 | Some CPU, 2 cores | 50.0 min | 2.50 GiB | 0.0 (cached) | 20.0 |" in page
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["held"]["split_s"] == {"cdagger_meets": 1, "tl_meets": 1}
+    # the Split-S TL at 0.004 is within the paper's 0.0052 only when it also completes
+    assert summary["rows"]["split_s"]["1"]["tl_meets"] is False
+
+
+def test_profile_report_without_runs_is_one_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    result = CliRunner().invoke(app, ["profile-report", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "no seed-<n>/run.json" in result.output and "Traceback" not in result.output

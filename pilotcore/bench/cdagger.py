@@ -1,0 +1,108 @@
+"""``pilot bench cdagger``: where one C-DAgger iteration's time goes with a profile's policy and grid.
+
+An iteration is three kinds of work: the gain search (every candidate gain from every grid trim in one batch,
+the learner called every sample period and the NDI expert every step), the evaluation of the learner alone (the
+grid and off-grid trims in one batch, the perturbed starts in a second) and the retraining. Each is measured here
+on its own, in this process, on one thread (what each maneuver's worker process has when the two run side by
+side): the rollouts fly the first ``flight_s`` seconds of the maneuver's reference and are scaled to its whole
+duration (every aircraft is stepped to the end: the gain search's expert keeps them flying), the retraining runs
+one epoch of the profile's window count and is scaled to its epochs. The same parts with the previous budget
+("before": 3 epochs on 8,000 windows) and the profile's ("after") give the iteration's time and the share of
+each part, and bfloat16 inference (a lever for the rollouts, not used by the pipeline) is timed beside the
+float32 the pipeline flies with, with its largest command difference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from pilotcore.evaluate.coverage import off_grid_points
+from pilotcore.learn import cores
+from pilotcore.learn.bc import TorchPolicy, Windows, fit
+from pilotcore.learn.cdagger import Settings, fly_candidates
+from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, features_from_windows
+from pilotcore.maneuvers.reference import load_reference, reference_path
+
+BEFORE = {"epochs_per_iteration": 3, "max_train_windows": 8000}
+"""The paper profile's earlier C-DAgger budget per iteration."""
+
+
+class Bfloat16Policy(TorchPolicy):
+    """:class:`TorchPolicy` with bfloat16 autocast around the forward pass."""
+
+    def __call__(self, observations: Any) -> Any:
+        feats = features_from_windows(observations, self.limits)[:, 1:]
+        with torch.no_grad(), cores.one_thread(), torch.autocast("cpu", dtype=torch.bfloat16):
+            commands = self.model.commands(self.model.normalise(torch.as_tensor(feats, dtype=torch.float32)))
+        return np.asarray(commands.float().numpy(), dtype=np.float64)
+
+
+def _rollout_seconds(settings: Settings, policy: Any, reference: Any, maneuver: Any,
+                     points: list[tuple[float, float]], gains: tuple[float, ...]) -> float:
+    start = time.perf_counter()
+    fly_candidates(settings, policy, reference, maneuver, points, gains)
+    return time.perf_counter() - start
+
+
+def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
+          train_windows: int = 0) -> dict[str, Any]:
+    """The parts of one iteration of ``maneuver`` under ``project`` (its grid, policy size, C-DAgger budget)."""
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver.id))
+    duration = float(reference[-1, 0] - reference[0, 0])
+    short = reference[reference[:, 0] - reference[0, 0] <= flight_s]
+    scale = duration / float(short[-1, 0] - short[0, 0])
+    arch = project.bc.architecture
+    model = CompositeLSTMPolicy(arch, np.zeros(N_FEATURES), np.ones(N_FEATURES))
+    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
+    grid = list(project.sweep.grid.points())
+    gains = tuple(project.cdagger.gain_candidates)
+    evaluation = [*grid, *off_grid_points(project.evaluate)]
+    perturbed = [project.sweep.demo_trim] * project.evaluate.perturbed_starts
+    rows: dict[str, Any] = {"maneuver": maneuver.id, "duration_s": duration, "flown_s": duration / scale,
+                            "aircraft": {"gain_search": len(grid) * len(gains), "evaluation": len(evaluation),
+                                         "perturbed": len(perturbed)}}
+    warm = reference[reference[:, 0] - reference[0, 0] <= 0.2]
+    for policy in (TorchPolicy(model), Bfloat16Policy(model)):  # first calls (kernels, caches) not timed
+        _rollout_seconds(settings, policy, warm, maneuver, grid[:2], gains[:1])
+    for name, policy in (("float32", TorchPolicy(model)), ("bfloat16", Bfloat16Policy(model))):
+        search = _rollout_seconds(settings, policy, short, maneuver, grid, gains) * scale
+        # The learner alone, timed with the expert flying (lambda 0 at gain 0) so no aircraft departs early.
+        alone = sum(_rollout_seconds(settings, policy, short, maneuver, pts, (0.0,)) for pts in
+                    (evaluation, perturbed) if pts) * scale
+        rows[name] = {"gain_search_s": search, "evaluation_s": alone}
+    window_batch = torch.rand(len(grid) * len(gains), arch.window, N_FEATURES)
+    with torch.no_grad():
+        exact = model.commands(window_batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = model.commands(window_batch).float()
+    rows["bfloat16_max_command_difference"] = float((exact - low).abs().max())
+    rows["bfloat16_rollout_speedup"] = ((rows["float32"]["gain_search_s"] + rows["float32"]["evaluation_s"])
+                                        / (rows["bfloat16"]["gain_search_s"] + rows["bfloat16"]["evaluation_s"]))
+    windows = train_windows or max(project.cdagger.max_train_windows, BEFORE["max_train_windows"])
+    rng = np.random.default_rng(0)
+    train = Windows(rng.random((windows, arch.window, N_FEATURES)), rng.random((windows, 4)), [])
+    validation = Windows(train.inputs[: windows // 3], train.targets[: windows // 3], [])
+    config = dataclasses.replace(project.bc, epochs=1, threads=1, learning_rate=project.cdagger.learning_rate)
+    result = fit(model, train, validation, config, label="bench cdagger")
+    epoch_s = result["train_seconds"] / windows  # per window, validation pass included
+    rows["training"] = {"windows_per_s": result["windows_per_s"], "batch_size": project.bc.batch_size,
+                        "bf16": project.bc.bf16}
+    budgets = {"before": BEFORE, "after": {"epochs_per_iteration": project.cdagger.epochs_per_iteration,
+                                           "max_train_windows": project.cdagger.max_train_windows}}
+    for name, budget in budgets.items():
+        train_s = epoch_s * budget["max_train_windows"] * budget["epochs_per_iteration"]
+        parts = {"gain_search_s": rows["float32"]["gain_search_s"], "evaluation_s": rows["float32"]["evaluation_s"],
+                 "training_s": train_s}
+        total = sum(parts.values())
+        rows[name] = {**budget, "epoch_s": epoch_s * budget["max_train_windows"], **parts, "iteration_s": total,
+                      "training_share": train_s / total}
+    rows["after_vs_before_training"] = rows["after"]["training_s"] / rows["before"]["training_s"]
+    rows["after_vs_before_iteration"] = rows["after"]["iteration_s"] / rows["before"]["iteration_s"]
+    return rows
