@@ -196,8 +196,6 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
     the command, the machine, the commit, the wall time, the peak memory and the per-stage times."""
     import psutil  # noqa: F401  (fail before an hour's run, not after it)
 
-    from pilotcore.data.io import atomic_path, write_json
-
     name = f"{overlay.stem.removeprefix('params-')}-seed-{seed}"
     seeded = [arg for section in SEEDED_SECTIONS for arg in ("-S", f"{section}.seed={seed}")]
     argv = [sys.executable, "-m", "dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]
@@ -223,15 +221,28 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
     if code:
         raise PilotcoreError(f"{name}: dvc exp run failed (exit {code}) after {wall / 60:.1f} min; nothing written "
                              f"to {out} (the stages it finished are in DVC's run cache: run it again to resume)")
-    ref = experiment_refs(repo).get(name)
-    if ref is None:
-        raise PilotcoreError(f"{name}: dvc exp run finished but no experiment of that name on {commit[:7]}")
-    record = {"profile": str(overlay), "seed": seed, "experiment": name, "experiment_ref": ref, "commit": commit,
+    record = {"profile": str(overlay), "seed": seed, "experiment": name, "commit": commit,
               "command": command or " ".join(["dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]),
               "started": started_at, "wall_s": round(wall, 1), "peak_memory_gib": round(peak / 2**30, 2),
               "machine": machine(), "torch_threads": os.environ.get("PILOT_TORCH_THREADS", ""),
-              "stages": [{**row, "wall_s": row["wall_s"] if row["ran"] else 0.0}
-                         for row in stage_times(events, end)]}
+              "stages": stage_times(events, end)}
+    write_run(record, out, repo)
+    print(f"[profile] {name}: done in {wall / 60:.1f} min, peak memory {peak / 2**30:.2f} GiB; {out}",
+          file=sys.stderr, flush=True)
+    return record
+
+
+def write_run(record: dict[str, Any], out: Path, repo: Path = Path(".")) -> None:
+    """The experiment's tables and metrics (from its git ref on the commit it ran on) and the run's record
+    into ``out``: ``results.md``, ``metrics/``, ``run.json``, ``run.md``."""
+    from pilotcore.data.io import atomic_path, write_json
+
+    name, commit = record["experiment"], record["commit"]
+    ref = experiment_refs(repo, commit).get(name)
+    if ref is None:
+        raise PilotcoreError(f"{name}: no experiment of that name on {commit[:7]} (`dvc exp show` lists them)")
+    record["experiment_ref"] = ref
+    record["stages"] = [{**row, "wall_s": row["wall_s"] if row["ran"] else 0.0} for row in record["stages"]]
     (out / "metrics").mkdir(parents=True, exist_ok=True)
     for stage in STAGE_METRICS:
         with contextlib.suppress(PilotcoreError):
@@ -243,9 +254,6 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
     write_json(record, out / "run.json")
     with atomic_path(out / "run.md") as tmp:
         tmp.write_text(run_markdown(record))
-    print(f"[profile] {name}: done in {wall / 60:.1f} min, peak memory {peak / 2**30:.2f} GiB; {out}",
-          file=sys.stderr, flush=True)
-    return record
 
 
 def run_markdown(record: dict[str, Any]) -> str:
@@ -257,7 +265,9 @@ def run_markdown(record: dict[str, Any]) -> str:
              f"- commit: `{record['commit'][:12]}`; DVC experiment `{record['experiment_ref']}`",
              f"- machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB, {m['system']}, Python {m['python']}",
              f"- started {record['started']}; wall time {record['wall_s'] / 60:.1f} min ({record['wall_s']:.0f} s); "
-             f"peak memory {record['peak_memory_gib']:.2f} GiB (resident, the whole process tree)", "",
+             + (f"peak memory {record['peak_memory_gib']:.2f} GiB (resident, the whole process tree)"
+                if record.get("peak_memory_gib") is not None else "peak memory not measured"),
+             *([f"- {record['note']}"] if record.get("note") else []), "",
              "| stage | ran | wall time |", "|---|---|---|"]
     for row in record["stages"]:
         lines.append(f"| {row['stage']} | {'yes' if row['ran'] else 'no (unchanged, from the cache)'} | "

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flows.experiments import STAGE_LINE, run_profile, stage_times
+from flows.experiments import STAGE_LINE, run_profile, stage_times, write_run
 
 STAGE = """import json, os, sys, time, yaml
 p = yaml.safe_load(open("params.yaml"))
@@ -87,6 +87,12 @@ def test_profile_run_records_tables_metrics_and_times(repo: Path, monkeypatch: p
     # the workspace's params and results are untouched: the run was a temporary experiment
     assert yaml.safe_load((repo / "params.yaml").read_text())["cdagger"]["seed"] == 0
     assert "seed 0, 1 MB" in (repo / "reports" / "results.md").read_text()
+    # commits made while a run goes on do not lose it: its experiment is found on the commit it ran on
+    (repo / "notes.md").write_text("a later commit\n")
+    _git(repo, "add", "notes.md")
+    _git(repo, "commit", "-qm", "later")
+    write_run(dict(record), repo / "again", repo)
+    assert json.loads((repo / "again" / "metrics" / "cdagger.json").read_text())["split_s"]["final"]["pqr_mse"] == 0.002
 
 
 def _seed(folder: Path, seed: int, split_s_grid: float, tl_completed: bool) -> None:

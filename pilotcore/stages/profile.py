@@ -115,8 +115,9 @@ def markdown(runs: dict[int, dict[str, Any]], title: str) -> str:
         cells = [f"{times[s]['wall_s'] / 60:.1f}" + ("" if times[s]["ran"] else " (cached)") if s in times else "—"
                  for s in stages]
         m = run["machine"]
+        peak = run.get("peak_memory_gib")
         lines.append(f"| {seed} | {m['cpu']}, {m['cores']} cores | {run['wall_s'] / 60:.1f} min | "
-                     f"{run['peak_memory_gib']:.2f} GiB | " + " | ".join(cells) + " |")
+                     + ("not measured" if peak is None else f"{peak:.2f} GiB") + " | " + " | ".join(cells) + " |")
     lines += ["", "Stage times in minutes; a stage marked cached was unchanged from an earlier run (DVC's run "
               "cache) and took no time.", ""]
     return "\n".join(lines)
