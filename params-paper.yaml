@@ -26,9 +26,10 @@ bc:
 
 cdagger:
   # 3 iterations of up to 8 epochs (early stopping on the validation loss, bc.patience) on 10,000 windows drawn
-  # afresh from the aggregate each iteration, for C-DAgger and DAgger alike. 3 epochs on 8,000 windows left the
-  # Split-S on 11 % of the grid; the gain search (6 x 56 aircraft, about 240 ms per policy call) costs more than
-  # this training.
+  # afresh from the aggregate each iteration, for C-DAgger and DAgger alike: about 26 min for C-DAgger, the gain
+  # search's rollouts (6 x 56 aircraft) most of it (`pilot bench cdagger --profile params-paper.yaml`). Three
+  # iterations complete the Chandelle on the whole grid; the Split-S needed 8 (measured), which with this
+  # budget would take the profile to about two hours on 2 cores.
   iterations: 3
   epochs_per_iteration: 8
   max_train_windows: 10000

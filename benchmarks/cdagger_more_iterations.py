@@ -55,7 +55,7 @@ def main() -> int:
                "pqr_mse": record["pqr_mse"], "grid": record["completion_rate"],
                "off_grid": record.get("off_grid_completion_rate"), "perturbed": record.get("perturbed_completion_rate")}
         rows.append(row)
-        how = f"ran in {row['wall_s']:.0f} s" if row["ran"] else "the run's own"
+        how = f"ran in {row['wall_s']:.0f} s" if row["ran"] else "found in the run's files"
         print(f"iteration {k} ({how}): gain "
               f"{row['gain']}, PQR-MSE {row['pqr_mse']:.4f}, completion: grid {row['grid']:.0%}, off-grid "
               f"{(row['off_grid'] or 0):.0%}, perturbed {(row['perturbed'] or 0):.0%}", flush=True)
