@@ -12,13 +12,18 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import platform
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
+import psutil
+
+from pilotcore.data.io import atomic_path, write_json
 from pilotcore.errors import PilotcoreError
 
 SEEDED_SECTIONS = ("bc", "cdagger", "tl", "adapt")
@@ -130,10 +135,6 @@ STAGE_LINE = re.compile(r"^\s*(running stage|stage) '([^':]+)'", re.IGNORECASE)
 
 def machine() -> dict[str, Any]:
     """What ran it: the CPU model, its cores, the memory, the OS and Python (for a run's record)."""
-    import platform
-
-    import psutil
-
     model = platform.processor() or platform.machine()
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -148,16 +149,12 @@ class PeakMemory:
     """The peak of the summed resident memory of a process and all its children, sampled every ``every_s``."""
 
     def __init__(self, pid: int, every_s: float = 1.0) -> None:
-        import threading
-
         self.pid, self.every_s, self.peak_bytes = pid, every_s, 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
 
     def _sample(self) -> None:
-        import psutil
-
         try:
             root = psutil.Process(self.pid)
         except psutil.NoSuchProcess:
@@ -194,8 +191,6 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
     streamed, each stage's wall time and the peak memory of the whole process tree measured. Its tables
     (``reports/results.md``) and metrics are copied from the experiment into ``out`` with ``run.md``/``run.json``:
     the command, the machine, the commit, the wall time, the peak memory and the per-stage times."""
-    import psutil  # noqa: F401  (fail before an hour's run, not after it)
-
     name = f"{overlay.stem.removeprefix('params-')}-seed-{seed}"
     seeded = [arg for section in SEEDED_SECTIONS for arg in ("-S", f"{section}.seed={seed}")]
     argv = [sys.executable, "-m", "dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]
@@ -235,15 +230,12 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
 def write_run(record: dict[str, Any], out: Path, repo: Path = Path(".")) -> None:
     """The experiment's tables and metrics (from its git ref on the commit it ran on) and the run's record
     into ``out``: ``results.md``, ``metrics/``, ``run.json``, ``run.md``."""
-    from pilotcore.data.io import atomic_path, write_json
-
     name, commit = record["experiment"], record["commit"]
     ref = experiment_refs(repo, commit).get(name)
     if ref is None:
         raise PilotcoreError(f"{name}: no experiment of that name on {commit[:7]} (`dvc exp show` lists them)")
     record["experiment_ref"] = ref
     record["stages"] = [{**row, "wall_s": row["wall_s"] if row["ran"] else 0.0} for row in record["stages"]]
-    (out / "metrics").mkdir(parents=True, exist_ok=True)
     for stage in STAGE_METRICS:
         with contextlib.suppress(PilotcoreError):
             text = _git("show", f"{ref}:metrics/{stage}.json", cwd=repo)

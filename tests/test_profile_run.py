@@ -137,3 +137,32 @@ def test_profile_report_without_runs_is_one_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["profile-report", str(tmp_path)])
     assert result.exit_code == 2
     assert "no seed-<n>/run.json" in result.output and "Traceback" not in result.output
+
+
+@pytest.mark.integration
+def test_a_failing_profile_run_is_one_error_and_writes_nothing(repo: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pilotcore.errors import PilotcoreError
+
+    monkeypatch.chdir(repo)
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    out = repo / "reports" / "big-profile" / "seed-2"
+    with pytest.raises(PilotcoreError, match="dvc exp run failed"):  # the stage cannot hold -1 MB
+        run_profile(Path("params-big.yaml"), 2, out, ["-S", "params.yaml:work.megabytes=-1"], repo)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["profile-run", "no-such-profile.yaml"], "no-such-profile.yaml: no such profile file"),
+    (["profile-run", "params-paper.yaml", "--seed", "-1"], "--seed: must be 0 or more"),
+    (["bench", "cdagger", "--flight-seconds", "0"], "--flight-seconds: must be more than 0.1"),
+    (["bench", "cdagger", "--profile", "nope.yaml"], "--profile: nope.yaml: no such profile file"),
+])
+def test_bad_profile_run_and_bench_input_is_one_line(repo_root: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     args: list[str], message: str) -> None:
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    monkeypatch.chdir(repo_root)
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output

@@ -91,17 +91,17 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     validation = Windows(train.inputs[: windows // 3], train.targets[: windows // 3], [])
     config = dataclasses.replace(project.bc, epochs=1, threads=1, learning_rate=project.cdagger.learning_rate)
     result = fit(model, train, validation, config, label="bench cdagger")
-    epoch_s = result["train_seconds"] / windows  # per window, validation pass included
+    per_window_s = result["train_seconds"] / windows  # its validation pass included
     rows["training"] = {"windows_per_s": result["windows_per_s"], "batch_size": project.bc.batch_size,
                         "bf16": project.bc.bf16}
     budgets = {"before": BEFORE, "after": {"epochs_per_iteration": project.cdagger.epochs_per_iteration,
                                            "max_train_windows": project.cdagger.max_train_windows}}
     for name, budget in budgets.items():
-        train_s = epoch_s * budget["max_train_windows"] * budget["epochs_per_iteration"]
+        train_s = per_window_s * budget["max_train_windows"] * budget["epochs_per_iteration"]
         parts = {"gain_search_s": rows["float32"]["gain_search_s"], "evaluation_s": rows["float32"]["evaluation_s"],
                  "training_s": train_s}
         total = sum(parts.values())
-        rows[name] = {**budget, "epoch_s": epoch_s * budget["max_train_windows"], **parts, "iteration_s": total,
+        rows[name] = {**budget, "epoch_s": per_window_s * budget["max_train_windows"], **parts, "iteration_s": total,
                       "training_share": train_s / total}
     rows["after_vs_before_training"] = rows["after"]["training_s"] / rows["before"]["training_s"]
     rows["after_vs_before_iteration"] = rows["after"]["iteration_s"] / rows["before"]["iteration_s"]
