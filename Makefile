@@ -44,10 +44,11 @@ pipeline-t38: install
 
 # The quick profile over SEEDS as DVC experiments seed-<n> (`dvc exp show` lists them; a seed already run on this
 # commit is kept), then the aggregate: reports/seeds.md, reports/seeds.json and the README's seeds block.
+# KERNELS=native also runs the first seed on this CPU's native kernels, to show what they move.
 SEEDS ?= 0,1,2
 seeds: install
 	dvc pull --quiet datasets.dvc
-	infra/with-prefect-server pilot seeds --seeds $(SEEDS) --kernels avx2 --page README.md
+	infra/with-prefect-server pilot seeds --seeds $(SEEDS) $(if $(KERNELS),--kernels $(KERNELS)) --page README.md
 
 # Serve the deployments (retrain-scheduled, watch, readapt-on-change) against the server of PREFECT_API_URL.
 serve: install

@@ -12,6 +12,7 @@ stages:
       - pilotcore/data/__init__.py
       - pilotcore/data/io.py
       - pilotcore/errors.py
+      - pilotcore/kernels.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/project.py
@@ -36,8 +37,10 @@ stages:
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
       - pilotcore/errors.py
+      - pilotcore/kernels.py
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
+      - pilotcore/units.py
     params:
       - references
       - demos.sample_dt_s
@@ -57,6 +60,7 @@ stages:
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
       - pilotcore/evaluate/figures.py
+      - pilotcore/kernels.py
       - pilotcore/units.py
     params:
       - demos.sample_dt_s
@@ -93,11 +97,13 @@ stages:
       - pilotcore/evaluate/__init__.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/checkpoint.py
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/project.py
@@ -151,6 +157,7 @@ stages:
       - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/checkpoint.py
@@ -159,6 +166,7 @@ stages:
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/bc.py
@@ -218,6 +226,7 @@ stages:
       - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/cdagger.py
@@ -227,6 +236,7 @@ stages:
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/cdagger.py
@@ -290,6 +300,7 @@ stages:
       - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/cdagger.py
@@ -299,6 +310,7 @@ stages:
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/cdagger.py
@@ -362,6 +374,7 @@ stages:
       - pilotcore/evaluate/perturb.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/checkpoint.py
@@ -371,6 +384,7 @@ stages:
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/project.py
@@ -429,6 +443,7 @@ stages:
       - pilotcore/evaluate/figures.py
       - pilotcore/evaluate/rollout.py
       - pilotcore/hold.py
+      - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/checkpoint.py
@@ -440,6 +455,7 @@ stages:
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py
       - pilotcore/record/__init__.py
+      - pilotcore/record/canonical.py
       - pilotcore/settings.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/adapt.py
@@ -481,6 +497,7 @@ stages:
       - pilotcore/errors.py
       - pilotcore/evaluate/__init__.py
       - pilotcore/evaluate/paper.py
+      - pilotcore/kernels.py
       - pilotcore/stages/__init__.py
       - pilotcore/stages/report.py
     outs:

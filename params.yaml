@@ -126,7 +126,9 @@ bc:
   reconstruction_weight: 1.0
   seed: 0
   bf16: false
-  threads: 2
+  # One torch thread per maneuver process: the same on every machine (a fixed count is part of the portable
+  # kernels), and what two maneuvers side by side on two cores get anyway.
+  threads: 1
 
 cdagger:
   # Confidence-DAgger (Algorithm 1). lambda = 1 when every axis tracks within c_g * max(|ref|, rate_floor_rps).

@@ -11,6 +11,9 @@ import dataclasses
 import sys
 from pathlib import Path
 
+import pilotcore  # noqa: F401  (first: the portable math settings before numpy loads)
+
+# isort: split
 import numpy as np
 
 from pilotcore import maneuvers

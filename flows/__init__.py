@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pilotcore import kernels
 from pilotcore.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -43,7 +44,16 @@ def publish(key: str, report: Path, description: str) -> None:
     from prefect.artifacts import create_markdown_artifact
 
     if report.is_file():
-        create_markdown_artifact(markdown=report.read_text(), key=key, description=description)
+        create_markdown_artifact(markdown=report.read_text() + "\n" + run_record(), key=key, description=description)
+
+
+def run_record() -> str:
+    """One markdown line for a run's record: the math kernels and what this machine is (never written into a stage
+    output, whose bytes must not depend on the machine)."""
+    described = kernels.describe()
+    env = ", ".join(f"{k}={v}" for k, v in described["env"].items()) or "the libraries' own choice"
+    return (f"Run: {described['mode']} kernels ({env}); CPU {described['cpu']}, {described['cores']} cores, torch "
+            f"kernels {described.get('torch_capability', '-')}, {described.get('torch_threads', '-')} torch threads.\n")
 
 
 def metrics_table(metrics: dict[str, Any], columns: tuple[str, ...] = ("pqr_mse", "completed")) -> str:

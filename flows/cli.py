@@ -661,9 +661,11 @@ def bench_bc_command(
         _print_json(result)
         return
     typer.echo(f"parameters: {result['parameters']['total']:,}")
+    typer.echo(f"kernels: {result['kernels']['mode']} ({result['kernels']['cpu']})")
     for name in ("float32", "bfloat16_autocast"):
         row = result[name]
-        typer.echo(f"{name:>18}: {row['train_windows_per_s']:,.0f} windows/s, paper epoch {row['paper_epoch_s']:.0f} s")
+        typer.echo(f"{name:>18}: " + (f"{row['train_windows_per_s']:,.0f} windows/s, paper epoch "
+                                      f"{row['paper_epoch_s']:.0f} s" if row else "native kernels only"))
     typer.echo(f"training loop (fit), one epoch of {fit_windows} windows:")
     for name, row in result["fit"].items():
         typer.echo(f"{name:>18}: {row['windows_per_s']:,.0f} windows/s, {row['vs_float32_batch64']:.2f}x float32 "
@@ -708,13 +710,15 @@ def bench_cdagger_command(
     typer.echo(f"{maneuver} ({result['duration_s']:.1f} s, {result['flown_s']:.1f} s flown per measurement), "
                f"one thread; aircraft: gain search {count['gain_search']}, evaluation {count['evaluation']} + "
                f"{count['perturbed']}")
+    typer.echo(f"kernels: {result['kernels']['mode']} ({result['kernels']['cpu']})")
     for name in ("float32", "bfloat16"):
         row = result[name]
-        typer.echo(f"{name:>9} inference: gain search {row['gain_search_s']:.0f} s, evaluation "
-                   f"{row['evaluation_s']:.0f} s")
-    typer.echo(f"bfloat16 rollouts {result['bfloat16_rollout_speedup']:.2f}x float32 (largest command difference "
-               f"{result['bfloat16_max_command_difference']:.2g}); training {result['training']['windows_per_s']:.0f} "
-               "windows/s")
+        typer.echo(f"{name:>9} inference: " + (f"gain search {row['gain_search_s']:.0f} s, evaluation "
+                                               f"{row['evaluation_s']:.0f} s" if row else "native kernels only"))
+    if result["bfloat16_rollout_speedup"] is not None:
+        typer.echo(f"bfloat16 rollouts {result['bfloat16_rollout_speedup']:.2f}x float32 (largest command "
+                   f"difference {result['bfloat16_max_command_difference']:.2g})")
+    typer.echo(f"training {result['training']['windows_per_s']:.0f} windows/s")
     for name in ("before", "after"):
         row = result[name]
         typer.echo(f"{name:>6}: {row['epochs_per_iteration']} epochs x {row['max_train_windows']} windows, epoch "
@@ -1001,8 +1005,8 @@ def seeds_command(
     report_only: Annotated[bool, typer.Option(
         "--report-only", help="Aggregate the seeds' experiments already run; run none.")] = False,
     kernels: Annotated[str, typer.Option(
-        "--kernels", help="Also run the first seed with another CPU's math kernels (avx2), every stage again, "
-        "and report what that moves beside what the seeds move.")] = "",
+        "--kernels", help="Also run the first seed on other math kernels (native: this CPU's own; avx2: native "
+        "limited to AVX2), every stage again, and report what that moves beside what the seeds move.")] = "",
     out: Annotated[Path, typer.Option("--out", help="Markdown report to write (its JSON beside it).")] = Path(
         "reports/seeds.md"),
     page: Annotated[Path | None, typer.Option(
@@ -1011,10 +1015,9 @@ def seeds_command(
     """The quick profile over seeds as DVC experiments (``seed-<n>``, one ``dvc exp run --temp`` each; a seed
     already run on this commit is kept), then every PQR-MSE and completion aggregated over them."""
     import datetime
-    import os
-    import platform
 
     from flows.experiments import run_seeds, seed_metrics
+    from pilotcore import kernels as kernels_module
     from pilotcore.data.io import atomic_path, write_json
     from pilotcore.stages.report import update_page
     from pilotcore.stages.seeds import aggregate, rounding_table, seeds_markdown
@@ -1033,15 +1036,15 @@ def seeds_command(
         markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernels} kernels (every stage re-run; what a "
                                "change of CPU moves, beside what a change of seed moves):", "",
                                *rounding_table(runs, other, kernels), ""])
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
+    machine = kernels_module.describe()
     walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in ran if r["ran"])
     header = [f"# Results over seeds ({datetime.date.today().isoformat()})", "",
               f"`pilot seeds --seeds {seeds}{f' --kernels {kernels}' if kernels else ''}` (`make seeds`): the "
-              f"experiments `seed-<n>` of commit {commit[:10]}, "
-              f"on {cpu or 'this machine'}, {os.cpu_count()} cores"
-              + (f"; runs this time: {walls}" if walls else "") + ". Learned numbers hold for this CPU type and "
-              "thread count; another CPU rounds floats differently and gives other numbers.", ""]
+              f"experiments `seed-<n>` of commit {commit[:10]}, on {machine['cpu']}, {machine['cores']} cores, "
+              f"{machine['mode']} kernels" + (f"; runs this time: {walls}" if walls else "") + ". "
+              + ("The portable kernels give these numbers on any x86-64 CPU with AVX2, Intel or AMD."
+                 if machine["mode"] == "portable" else
+                 "Native kernels: the numbers hold for this CPU type; another CPU rounds differently."), ""]
     with atomic_path(out) as tmp:
         tmp.write_text("\n".join([*header, markdown]))
     write_json({"seeds": wanted, "commit": commit, "runs": ran, "aggregate": aggregate(runs)},

@@ -23,6 +23,7 @@ from typing import Any
 
 import psutil
 
+from pilotcore import kernels
 from pilotcore.data.io import atomic_path, write_json
 from pilotcore.errors import PilotcoreError
 
@@ -57,10 +58,14 @@ def latest_seeded_commit(repo: Path = Path("."), depth: int = 100) -> str | None
                  if sha in seeded), None)
 
 
-KERNELS = {"avx2": {"ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "OPENBLAS_CORETYPE": "Haswell"}}
-"""Kernel sets another CPU would run: the math libraries (oneDNN for torch's LSTMs and matrix products, MKL,
-OpenBLAS for numpy) limited to AVX2, as on a CPU without AVX-512 or AMX. They round differently from this
-CPU's own kernels, as another CPU does, so a run with them measures what a change of CPU does to the results."""
+KERNELS = {
+    "native": {kernels.MODE_VARIABLE: "native"},
+    "avx2": {kernels.MODE_VARIABLE: "native", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+             "OPENBLAS_CORETYPE": "Haswell"},
+}
+"""Kernel sets other than the portable default, for a run that measures what they move: ``native``, this CPU's
+own fastest kernels; ``avx2``, native kernels limited to AVX2 (oneDNN, MKL, OpenBLAS), as on a CPU without AVX-512
+or AMX. Both round differently from the portable kernels, as another CPU's native kernels do."""
 
 
 def seed_name(seed: int, kernels: str = "") -> str:
@@ -219,7 +224,8 @@ def run_profile(overlay: Path, seed: int, out: Path, settings: list[str], repo: 
     record = {"profile": str(overlay), "seed": seed, "experiment": name, "commit": commit,
               "command": command or " ".join(["dvc", "exp", "run", "--temp", "--name", name, *settings, *seeded]),
               "started": started_at, "wall_s": round(wall, 1), "peak_memory_gib": round(peak / 2**30, 2),
-              "machine": machine(), "torch_threads": os.environ.get("PILOT_TORCH_THREADS", ""),
+              "machine": machine(), "kernels": kernels.describe(),
+              "torch_threads": os.environ.get("PILOT_TORCH_THREADS", ""),
               "stages": stage_times(events, end)}
     write_run(record, out, repo)
     print(f"[profile] {name}: done in {wall / 60:.1f} min, peak memory {peak / 2**30:.2f} GiB; {out}",

@@ -40,18 +40,18 @@ def closure(module: str) -> tuple[str, ...]:
     """``module`` and every module it imports, directly or through others, with the packages that hold them
     (importing ``a.b.c`` runs ``a/__init__.py`` and ``a/b/__init__.py``); sorted."""
     graph = _graph()
-    found, todo = {module}, [module]
+    found: set[str] = set()
+    todo = [module]
     while todo:
         name = todo.pop()
+        if name in found:
+            continue
+        found.add(name)
+        parts = name.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # the packages run too, imports and all
         if name in STOP and name != module:
             continue
-        for imported in graph.find_modules_directly_imported_by(name):
-            if imported.split(".")[0] in PACKAGES and imported not in found:
-                found.add(imported)
-                todo.append(imported)
-    for name in list(found):
-        parts = name.split(".")
-        found.update(".".join(parts[:i]) for i in range(1, len(parts)))
+        todo += [m for m in graph.find_modules_directly_imported_by(name) if m.split(".")[0] in PACKAGES]
     return tuple(sorted(found))
 
 

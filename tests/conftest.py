@@ -14,6 +14,8 @@ from typing import Any
 
 import pytest
 
+import pilotcore  # noqa: F401  (first: the portable math settings before numpy or torch load)
+
 os.environ.setdefault("JSBSIM_DEBUG", "0")
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")

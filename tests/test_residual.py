@@ -166,7 +166,9 @@ def test_vec_env_rows_fly_exactly_what_the_gym_env_flies_and_restart_on_their_ow
     obs, _ = plain.reset(seed=0)
     batched = _vec(project, model, reference, 3, c_rl=1.0)
     first = batched.reset()
-    assert np.allclose(first[0], obs, atol=1e-6) and np.array_equal(first[0], first[1])
+    # Rows of one batched call agree to rounding, not bit for bit: a matrix kernel may round row 0 and row 1 of a
+    # batch differently on one CPU and alike on another.
+    assert np.allclose(first[0], obs, atol=1e-6) and np.allclose(first[0], first[1], atol=1e-6)
     hard = np.array([0.0, -1.0, 1.0, 1.0], np.float32)  # rows 1 and 2 pull hard: they depart early
     restarted = False
     for action in actions:

@@ -87,7 +87,8 @@ def test_seeds_run_as_dvc_experiments_resume_and_aggregate(repo: Path, monkeypat
 def test_pilot_seeds_refuses_bad_options_in_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     for args, expected in ((["--seeds", "0,one"], "--seeds: expected comma-separated integers"),
-                           (["--seeds", "0", "--kernels", "avx512"], "--kernels: unknown 'avx512'; known: avx2")):
+                           (["--seeds", "0", "--kernels", "avx512"],
+                            "--kernels: unknown 'avx512'; known: native, avx2")):
         result = CliRunner().invoke(app, ["seeds", *args])
         assert result.exit_code == 2 and expected in result.stderr and "Traceback" not in result.output
     assert not any(tmp_path.iterdir())  # nothing run, nothing written

@@ -8,8 +8,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from pilotcore import kernels
 from pilotcore.learn.bc import BCConfig, Windows, _loss, fit
 from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, PolicyArchitecture, parameter_counts
+
+
+def _formats(names: tuple[str, str]) -> tuple[tuple[str, bool], ...]:
+    """(name, bfloat16?) of the float formats measured: bfloat16 autocast with the native kernels only."""
+    float32, bfloat16 = (names[0], False), (names[1], True)
+    return (float32, bfloat16) if kernels.bfloat16_allowed() else (float32,)
 
 
 def fit_rates(architecture: PolicyArchitecture, windows: int, batch_sizes: tuple[int, ...],
@@ -23,7 +30,7 @@ def fit_rates(architecture: PolicyArchitecture, windows: int, batch_sizes: tuple
     validation = Windows(train.inputs[: windows // 4], train.targets[: windows // 4], [])
     rows: dict[str, Any] = {}
     for batch in batch_sizes:
-        for name, use_bf16 in (("float32", False), ("bfloat16", True)):
+        for name, use_bf16 in _formats(("float32", "bfloat16")):
             torch.manual_seed(0)
             model = CompositeLSTMPolicy(architecture, np.zeros(N_FEATURES), np.ones(N_FEATURES))
             config = BCConfig(architecture=architecture, epochs=1, batch_size=batch, bf16=use_bf16, threads=threads)
@@ -50,7 +57,8 @@ def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2,
     x = torch.rand(64, architecture.window, N_FEATURES)
     y = torch.rand(64, 4)
     rows: dict[str, Any] = {"parameters": parameter_counts(model)}
-    for name, use_bf16 in (("float32", False), ("bfloat16_autocast", True)):
+    rows["bfloat16_autocast"] = None  # native kernels only (kernels.bfloat16_allowed)
+    for name, use_bf16 in _formats(("float32", "bfloat16_autocast")):
         done, start = 0, time.perf_counter()
         while time.perf_counter() - start < seconds or done == 0:
             loss = _loss(model, x, y, 1.0, use_bf16)
@@ -71,6 +79,7 @@ def bench(architecture: PolicyArchitecture, seconds: float, threads: int = 2,
                                      "aircraft_decisions_per_s": 56 * calls / (time.perf_counter() - start)}
     rows["fit"] = fit_rates(architecture, fit_windows, batch_sizes, threads)
     rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rows["kernels"] = kernels.describe(threads)
     rows["speedup_bf16_vs_float32"] = (rows["bfloat16_autocast"]["train_windows_per_s"]
-                                       / rows["float32"]["train_windows_per_s"])
+                                       / rows["float32"]["train_windows_per_s"]) if rows["bfloat16_autocast"] else None
     return rows

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pilotcore import kernels
 from pilotcore.evaluate.coverage import off_grid_points
 from pilotcore.learn import cores
 from pilotcore.learn.bc import TorchPolicy, Windows, fit
@@ -69,22 +70,28 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
                             "aircraft": {"gain_search": len(grid) * len(gains), "evaluation": len(evaluation),
                                          "perturbed": len(perturbed)}}
     warm = reference[reference[:, 0] - reference[0, 0] <= 0.2]
-    for policy in (TorchPolicy(model), Bfloat16Policy(model)):  # first calls (kernels, caches) not timed
-        _rollout_seconds(settings, policy, warm, maneuver, grid[:2], gains[:1])
-    for name, policy in (("float32", TorchPolicy(model)), ("bfloat16", Bfloat16Policy(model))):
+    policies = {"float32": TorchPolicy, "bfloat16": Bfloat16Policy}
+    if not kernels.bfloat16_allowed():  # oneDNN's bfloat16 LSTM: native kernels only
+        del policies["bfloat16"]
+    for make in policies.values():  # first calls (kernels, caches) not timed
+        _rollout_seconds(settings, make(model), warm, maneuver, grid[:2], gains[:1])
+    rows["bfloat16"] = rows["bfloat16_max_command_difference"] = rows["bfloat16_rollout_speedup"] = None
+    for name, make in policies.items():
+        policy = make(model)
         search = _rollout_seconds(settings, policy, short, maneuver, grid, gains) * scale
         # The learner alone, timed with the expert flying (lambda 0 at gain 0) so no aircraft departs early.
         alone = sum(_rollout_seconds(settings, policy, short, maneuver, pts, (0.0,)) for pts in
                     (evaluation, perturbed) if pts) * scale
         rows[name] = {"gain_search_s": search, "evaluation_s": alone}
-    window_batch = torch.rand(len(grid) * len(gains), arch.window, N_FEATURES)
-    with torch.no_grad():
-        exact = model.commands(window_batch)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            low = model.commands(window_batch).float()
-    rows["bfloat16_max_command_difference"] = float((exact - low).abs().max())
-    rows["bfloat16_rollout_speedup"] = ((rows["float32"]["gain_search_s"] + rows["float32"]["evaluation_s"])
-                                        / (rows["bfloat16"]["gain_search_s"] + rows["bfloat16"]["evaluation_s"]))
+    if "bfloat16" in policies:
+        window_batch = torch.rand(len(grid) * len(gains), arch.window, N_FEATURES)
+        with torch.no_grad():
+            exact = model.commands(window_batch)
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                low = model.commands(window_batch).float()
+        rows["bfloat16_max_command_difference"] = float((exact - low).abs().max())
+        rows["bfloat16_rollout_speedup"] = ((rows["float32"]["gain_search_s"] + rows["float32"]["evaluation_s"])
+                                            / (rows["bfloat16"]["gain_search_s"] + rows["bfloat16"]["evaluation_s"]))
     windows = train_windows or max(project.cdagger.max_train_windows, BEFORE["max_train_windows"])
     rng = np.random.default_rng(0)
     train = Windows(rng.random((windows, arch.window, N_FEATURES)), rng.random((windows, 4)), [])
@@ -105,4 +112,5 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
                       "training_share": train_s / total}
     rows["after_vs_before_training"] = rows["after"]["training_s"] / rows["before"]["training_s"]
     rows["after_vs_before_iteration"] = rows["after"]["iteration_s"] / rows["before"]["iteration_s"]
+    rows["kernels"] = kernels.describe(1)
     return rows

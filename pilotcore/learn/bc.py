@@ -22,7 +22,7 @@ import numpy.typing as npt
 import polars as pl
 import torch
 
-from pilotcore import hold
+from pilotcore import hold, kernels
 from pilotcore.errors import ConfigError
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn import cores
@@ -54,8 +54,9 @@ class BCConfig:
     reconstruction_weight: float = 1.0
     seed: int = 0
     bf16: bool = False
-    """bfloat16 autocast (AMX on these CPUs); measured in ``pilot bench bc``."""
-    threads: int = 2
+    """bfloat16 autocast (AMX on these CPUs), with the native kernels only; measured in ``pilot bench bc``."""
+    threads: int = 1
+    """Torch threads for training (fixed: another count rounds differently)."""
 
 
 @dataclass
@@ -158,6 +159,10 @@ def fit(model: CompositeLSTMPolicy, train: Windows, validation: Windows, config:
     With ``checkpoint``, the state after every epoch (weights, optimiser, RNGs, history) is saved there and
     a run killed part-way resumes from the last epoch to the same weights as an uninterrupted run.
     """
+    if config.bf16 and not kernels.bfloat16_allowed():
+        print(f"[{label}] bfloat16 autocast needs the native kernels ({kernels.MODE_VARIABLE}=native); "
+              "training in float32", file=sys.stderr, flush=True)
+        config = dataclasses.replace(config, bf16=False)
     torch.manual_seed(config.seed)
     torch.set_num_threads(cores.torch_threads(config.threads))
     device = training_device()

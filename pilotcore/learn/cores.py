@@ -8,13 +8,18 @@ from collections.abc import Iterator
 
 import torch
 
+from pilotcore import kernels
+
 
 def torch_threads(requested: int) -> int:
-    """``requested`` (params.yaml), capped by ``PILOT_TORCH_THREADS`` when this process shares the cores with
-    others (the flows' per-maneuver worker processes set it). The quick-profile policy trains to the same bits on
-    one and two threads (measured), so the cap changes the speed, not the weights."""
+    """``requested`` (params.yaml). With the native kernels it is capped by ``PILOT_TORCH_THREADS`` when this
+    process shares the cores with others (the flows' per-maneuver worker processes set it from the core count);
+    the portable kernels keep ``requested`` on every machine, since a reduction split over another number of
+    threads rounds differently."""
     cap = os.environ.get("PILOT_TORCH_THREADS", "").strip()
-    return max(1, min(requested, int(cap))) if cap.isdigit() else requested
+    if kernels.portable() or not cap.isdigit():
+        return max(1, requested)
+    return max(1, min(requested, int(cap)))
 
 
 @contextlib.contextmanager

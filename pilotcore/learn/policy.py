@@ -25,9 +25,12 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
+from pilotcore import kernels
 from pilotcore.data.io import atomic_path
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
+
+kernels.hold_torch(torch)
 
 FloatArray = npt.NDArray[np.float64]
 STATE_FEATURES = tuple(range(ObsIndex.VT_FPS, ObsIndex.NZ_G + 1))  # vt ... h, nz: 13 columns
@@ -129,6 +132,7 @@ def save_model(model: CompositeLSTMPolicy, directory: Path, card: dict[str, Any]
     with atomic_path(directory / WEIGHTS_FILE) as tmp:
         torch.save(model.state_dict(), tmp)
     full = {**card, "architecture": asdict(model.arch), "weights_sha256": _sha256(directory / WEIGHTS_FILE),
+            "kernels": kernels.settings(),
             "parameters": {k: v for k, v in parameter_counts(model).items() if k != "lstm"}}
     with atomic_path(directory / CARD_FILE) as tmp:
         tmp.write_text(json.dumps(full, indent=2, sort_keys=True) + "\n")

@@ -13,7 +13,7 @@ file. Written column-wise (``send_columns``), so recording costs little.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from pilotcore.data.io import atomic_path
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.record import canonical
 
 FloatArray = npt.NDArray[np.float64]
 TIMELINE = "t"
@@ -104,38 +105,50 @@ def _log_rollout(rec: Any, rr: Any, entity: str, table: FloatArray, info: str) -
     rec.log(f"{entity}/info", rr.TextDocument(info), static=True)
 
 
+def _write(path: Path, stage: str, recording_id: str, name: str, log: Callable[[Any, Any], None]) -> Path:
+    """``log(rec, rr)`` into a recording of ``stage`` written atomically at ``path`` as byte-reproducible bytes
+    (:mod:`pilotcore.record.canonical`): the same logging gives the same file in every process."""
+    import rerun as rr
+
+    with atomic_path(path) as tmp:
+        raw = tmp.with_name(f"{tmp.name}.raw")
+        try:
+            rec = canonical.stream(application_id(stage), recording_id)
+            rec.save(str(raw))
+            rec.send_recording_name(name)
+            log(rec, rr)
+            rec.flush()
+            rec.disconnect()
+            canonical.canonicalize(raw, tmp)
+        finally:
+            raw.unlink(missing_ok=True)
+    return path
+
+
 def write_recording(path: Path, stage: str, rollouts: Iterable[tuple[str, FloatArray, str]],
                     name: str | None = None) -> Path:
     """One recording of a stage: ``rollouts`` yields (rollout id, table, info text); an id's ``/`` nests it
     under a group (``chandelle/tl``), each segment made safe with :func:`entity_name` by the caller. ``name`` is
-    the recording's name in the viewer's recordings list (stage and file stem by default). Written atomically."""
-    import rerun as rr
+    the recording's name in the viewer's recordings list (stage and file stem by default). Written atomically,
+    the same bytes for the same rollouts."""
+    name = name or f"{stage} {path.stem}"
 
-    with atomic_path(path) as tmp:
-        name = name or f"{stage} {path.stem}"
-        rec = rr.RecordingStream(application_id(stage), recording_id=name.replace(" ", "-"))
-        rec.save(str(tmp))
-        rec.send_recording_name(name)
+    def log(rec: Any, rr: Any) -> None:
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for rollout_id, table, info in rollouts:
             if len(table):
                 _log_rollout(rec, rr, f"rollouts/{rollout_id}", table, info)
-        rec.flush()
-        rec.disconnect()
-    return path
+
+    return _write(path, stage, name.replace(" ", "-"), name, log)
 
 
 def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list[float]]],
                  timeline: str = "episode") -> Path:
     """Training curves (entity ``<run>/<curve>`` -> (indexes, values)) on the sequence timeline ``timeline``
-    (episode numbers by default), under the stage's application id, one colour per run. Atomic."""
-    import rerun as rr
+    (episode numbers by default), under the stage's application id, one colour per run. Atomic, reproducible."""
+    runs = sorted({entity.rsplit("/", 1)[0] for entity in curves})
 
-    with atomic_path(path) as tmp:
-        rec = rr.RecordingStream(application_id(stage), recording_id=f"{stage}-{path.stem}")
-        rec.save(str(tmp))
-        rec.send_recording_name(f"{stage} {path.stem}")
-        runs = sorted({entity.rsplit("/", 1)[0] for entity in curves})
+    def log(rec: Any, rr: Any) -> None:
         for entity, (episodes, values) in curves.items():
             if len(episodes):
                 colour = TRAINING_COLORS[runs.index(entity.rsplit("/", 1)[0]) % len(TRAINING_COLORS)]
@@ -143,9 +156,8 @@ def write_curves(path: Path, stage: str, curves: dict[str, tuple[list[int], list
                         static=True)
                 rec.send_columns(f"training/{entity}", indexes=[rr.TimeColumn(timeline, sequence=episodes)],
                                  columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
-        rec.flush()
-        rec.disconnect()
-    return path
+
+    return _write(path, stage, f"{stage}-{path.stem}", f"{stage} {path.stem}", log)
 
 
 def read_entity_rows(path: Path) -> dict[str, int]:
