@@ -16,6 +16,7 @@ import pyarrow as pa
 import typer
 
 from flows import quiet_input_error_tracebacks
+from pilotcore import kernels
 from pilotcore.errors import PilotcoreError
 from pilotcore.maneuvers.reference import load_reference, reference_path
 
@@ -59,6 +60,37 @@ def _friendly_errors(func: F) -> F:
             raise typer.Exit(code=3) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+@app.callback()
+def _check_kernels() -> None:
+    """A mistyped PILOT_KERNELS stops every command in one line before anything runs."""
+    try:
+        kernels.mode()
+    except PilotcoreError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2) from None
+
+
+@app.command("kernels")
+@_friendly_errors
+def kernels_command(as_json: JsonOption = False) -> None:
+    """The math kernels a run of this process uses: portable (the default; the same bytes on any x86-64 CPU with
+    AVX2) or native (PILOT_KERNELS=native), the settings, the CPU, torch's kernel level and threads."""
+    import numpy  # noqa: F401  (loaded, so its dispatch is reported)
+    import torch
+
+    from pilotcore.learn import policy  # noqa: F401  (torch held as the stages hold it)
+
+    described = kernels.describe(torch.get_num_threads())
+    if as_json:
+        _print_json(described)
+        return
+    typer.echo(f"{described['mode']} kernels on {described['cpu']} ({described['cores']} cores): torch "
+               f"{described['torch_capability']}, {described['torch_threads']} threads, numpy AVX-512 "
+               f"{'on' if described['numpy_avx512'] else 'off'}")
+    for name, value in described["env"].items():
+        typer.echo(f"  {name}={value}")
 
 
 def _require_policies(option: str, folder: Path, maneuvers: tuple[str, ...], stage: str) -> None:

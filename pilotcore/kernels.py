@@ -57,12 +57,17 @@ def portable() -> bool:
 
 def apply() -> None:
     """Put :data:`PORTABLE_ENV` into the environment (the portable mode) so that the libraries, and every process
-    started from this one (DVC stages, Prefect workers), read it when they load. Values the user set are
-    replaced: a different one would break the guarantee. Does nothing in the native mode or on an invalid mode
-    (:func:`mode` names the error where it is read)."""
+    started from this one (DVC stages, Prefect workers), read it when they load; values the user set are replaced,
+    since a different one would break the guarantee. In the native mode the portable values a portable parent
+    process left in the environment are taken out again (other values of those variables are the user's and stay).
+    An invalid mode changes nothing here (:func:`mode` names the error where it is read)."""
     text = os.environ.get(MODE_VARIABLE, "").strip().lower() or "portable"
     if text == "portable":
         os.environ.update(PORTABLE_ENV)
+    elif text == "native":
+        for name, value in PORTABLE_ENV.items():
+            if os.environ.get(name) == value:
+                del os.environ[name]
 
 
 def hold_torch(torch: Any) -> None:

@@ -238,7 +238,9 @@ def test_the_trained_model_comes_back_on_the_cpu(lake: tuple[Path, Path]) -> Non
 @pytest.mark.integration
 def test_bench_bc_measures_the_training_loop_per_batch_size() -> None:
     result = bench(TINY, 0.05, threads=1, batch_sizes=(16, 32), fit_windows=64)
-    assert set(result["fit"]) == {"float32_batch16", "bfloat16_batch16", "float32_batch32", "bfloat16_batch32"}
+    # bfloat16 autocast is measured with the native kernels only (PILOT_KERNELS=native); these tests run portable
+    assert set(result["fit"]) == {"float32_batch16", "float32_batch32"}
+    assert result["bfloat16_autocast"] is None and result["speedup_bf16_vs_float32"] is None
     assert result["fit"]["float32_batch16"]["vs_float32_batch64"] == 1.0  # no batch 64 row: the first is the base
     assert all(row["windows_per_s"] > 0.0 for row in result["fit"].values())
     assert result["float32"]["train_windows_per_s"] > 0.0 and result["peak_rss_mb"] > 0.0

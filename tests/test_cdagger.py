@@ -17,6 +17,7 @@ import torch
 import yaml
 from conftest import kill_at_hold
 
+from pilotcore import kernels
 from pilotcore.data.demos import Limits
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import ConfigError
@@ -290,7 +291,9 @@ def test_a_rerun_shows_the_finished_iterations_as_cached_tasks(setup, tmp_path: 
     assert second == {"cdagger chandelle iteration 1": "Cached", "cdagger chandelle iteration 2": "Cached"}
     assert _files(tmp_path / "data") == before
     table = {a.key: a.data for a in asyncio.run(published())}["cdagger-results"]
-    assert table == (tmp_path / "reports" / "cdagger.md").read_text() and "| it2 |" in table
+    report, record = table.split("\nRun: ")  # the stage's table, then the run's kernels and machine
+    assert report == (tmp_path / "reports" / "cdagger.md").read_text() and "| it2 |" in report
+    assert record.startswith("portable kernels (MKL_CBWR=COMPATIBLE") and kernels.cpu_model() in record
 
 
 @pytest.mark.integration
@@ -316,10 +319,10 @@ def test_bench_cdagger_times_each_part_of_an_iteration_and_both_budgets(setup) -
     grid = len(project.sweep.grid.points())
     assert result["aircraft"]["gain_search"] == grid * len(project.cdagger.gain_candidates)
     assert result["flown_s"] < result["duration_s"]
-    for name in ("float32", "bfloat16"):
-        assert result[name]["gain_search_s"] > 0.0 and result[name]["evaluation_s"] > 0.0
-    # bfloat16 inference is close to the float32 commands, not equal
-    assert 0.0 < result["bfloat16_max_command_difference"] < 0.05
+    assert result["float32"]["gain_search_s"] > 0.0 and result["float32"]["evaluation_s"] > 0.0
+    # bfloat16 inference needs the native kernels (oneDNN's bfloat16 LSTM): the portable run leaves it out
+    assert result["kernels"]["mode"] == "portable" and result["bfloat16"] is None
+    assert result["bfloat16_max_command_difference"] is None and result["bfloat16_rollout_speedup"] is None
     after = project.cdagger
     assert result["after_vs_before_training"] == pytest.approx(
         after.epochs_per_iteration * after.max_train_windows

@@ -17,7 +17,15 @@ from typer.testing import CliRunner
 from flows import view
 from flows.cli import app
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
-from pilotcore.record import application_id, entity_name, read_application_id, write_curves, write_recording
+from pilotcore.record import (
+    application_id,
+    entity_name,
+    read_application_id,
+    read_entity_rows,
+    write_curves,
+    write_recording,
+)
+from pilotcore.record.canonical import xxh32
 
 pytestmark = pytest.mark.unit
 
@@ -209,3 +217,38 @@ def test_missing_recording_is_one_line_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["view", str(tmp_path / "nope.rrd")])
     assert result.exit_code == 2 and "not a .rrd file or a folder" in result.output
     assert "Traceback" not in result.output
+
+
+_WRITE = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_view import flight
+from pilotcore.record import write_curves, write_recording
+out = Path(sys.argv[1])
+rollouts = [(f"split_s/r{{i}}", flight(gain=1 + i / 10), f"trim {{i}}") for i in range(6)]
+write_recording(out / "sweep.rrd", "sweep", rollouts)
+write_curves(out / "curves.rrd", "adapt", {{"chandelle/tl_td3/return": ([1, 2, 3], [0.5, 0.7, 0.9])}})
+"""
+
+
+def test_the_same_rollouts_give_the_same_recording_bytes_in_two_processes(tmp_path: Path) -> None:
+    """Recordings are DVC outputs: two processes logging the same rollouts write the same bytes (no wall-clock
+    time, random ids or hash-map order in the file), and the file reads back whole."""
+    script = _WRITE.format(tests=str(Path(__file__).parent))
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        subprocess.run([sys.executable, "-c", script, str(tmp_path / name)], check=True, capture_output=True)
+    for file in ("sweep.rrd", "curves.rrd"):
+        assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
+    rows = read_entity_rows(tmp_path / "a" / "sweep.rrd")
+    assert rows["/rollouts/split_s/r5/pqr/p"] == 1 + 200 and rows["/rollouts/split_s/r0/info"] == 1  # style + samples
+    assert read_application_id(tmp_path / "a" / "sweep.rrd") == "pilotcore-sweep"
+    assert read_entity_rows(tmp_path / "a" / "curves.rrd")["/training/chandelle/tl_td3/return"] == 1 + 3
+
+
+def test_the_footer_checksum_is_xxhash32() -> None:
+    """The checksum Rerun verifies after the footer, against the specification's published test values."""
+    assert xxh32(b"", 0) == 0x02CC5D05
+    assert xxh32(b"a", 0) == 0x550D7456
+    assert xxh32(b"Nobody inspects the spammish repetition", 0) == 0xE2293B2F

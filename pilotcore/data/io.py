@@ -73,6 +73,21 @@ def read_metadata(path: Path) -> dict[str, Any]:
     return json.loads(raw)  # type: ignore[no-any-return]
 
 
+WALL_CLOCK_KEYS = frozenset({"seconds", "train_seconds", "windows_per_s", "steps_per_s", "fine_tune_seconds",
+                             "scratch_seconds"})
+"""Keys of wall-clock measurements (times, rates). Stage outputs leave them out, so the same run gives the same bytes
+on any machine and on any day; the stages print them to their log (the Prefect run) instead."""
+
+
+def without_wall_clock(value: Any) -> Any:
+    """``value`` (nested dicts and lists) without the keys of :data:`WALL_CLOCK_KEYS`."""
+    if isinstance(value, Mapping):
+        return {k: without_wall_clock(v) for k, v in value.items() if k not in WALL_CLOCK_KEYS}
+    if isinstance(value, list | tuple):
+        return [without_wall_clock(v) for v in value]
+    return value
+
+
 def write_json(payload: Mapping[str, Any], path: Path) -> Path:
     """Write JSON atomically (sorted keys, trailing newline)."""
     with atomic_path(path) as tmp:

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from pilotcore import kernels
-from pilotcore.data.io import atomic_path
+from pilotcore.data.io import atomic_path, without_wall_clock
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError
 
@@ -127,11 +127,13 @@ def _sha256(path: Path) -> str:
 
 
 def save_model(model: CompositeLSTMPolicy, directory: Path, card: dict[str, Any]) -> Path:
-    """State dict (loaded with ``weights_only=True``) and a JSON card that records the weights' SHA-256."""
+    """State dict (loaded with ``weights_only=True``) and a JSON card that records the weights' SHA-256 (and no
+    wall-clock measurement: the same training gives the same card)."""
     directory.mkdir(parents=True, exist_ok=True)
     with atomic_path(directory / WEIGHTS_FILE) as tmp:
         torch.save(model.state_dict(), tmp)
-    full = {**card, "architecture": asdict(model.arch), "weights_sha256": _sha256(directory / WEIGHTS_FILE),
+    full = {**without_wall_clock(card), "architecture": asdict(model.arch),
+            "weights_sha256": _sha256(directory / WEIGHTS_FILE),
             "kernels": kernels.settings(),
             "parameters": {k: v for k, v in parameter_counts(model).items() if k != "lstm"}}
     with atomic_path(directory / CARD_FILE) as tmp:

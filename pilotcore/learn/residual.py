@@ -20,6 +20,7 @@ import json
 import random
 import sys
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,7 @@ from torch.nn import functional
 from pilotcore import hold
 from pilotcore.aircraft.change import Probe, dynamics_deviation
 from pilotcore.closure import code_hash
-from pilotcore.data.io import atomic_path
+from pilotcore.data.io import atomic_path, without_wall_clock
 from pilotcore.errors import ConfigError, PilotcoreError
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn import checkpoint as checkpoint_store
@@ -527,14 +528,39 @@ def actor_network(net_arch: tuple[int, ...], n_observations: int = N_OBSERVATION
     return nn.Sequential(*layers)
 
 
+SB3_WALL_CLOCK = ("start_time", "ep_info_buffer", "ep_success_buffer")
+"""What an SB3 save would hold of the wall clock: the start time and the episode buffers' times."""
+
+
+def _write_td3_zip(model: TD3, path: Path) -> None:
+    """SB3's zip with the same bytes for the same model: no wall-clock fields, entries sorted and dated
+    1980-01-01, and a system-info entry naming the library versions only (SB3's names this machine's kernel)."""
+    import gymnasium
+    import stable_baselines3
+
+    raw = path.with_name(f"{path.name}.raw.zip")
+    try:
+        model.save(str(raw), exclude=list(SB3_WALL_CLOCK))
+        versions = (f"- Stable-Baselines3: {stable_baselines3.__version__}\n- PyTorch: {torch.__version__}\n"
+                    f"- Numpy: {np.__version__}\n- Gymnasium: {gymnasium.__version__}\n")
+        with zipfile.ZipFile(raw) as source, zipfile.ZipFile(path, "w") as target:
+            for name in sorted(source.namelist()):
+                data = versions.encode() if name == "system_info.txt" else source.read(name)
+                target.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data,
+                                compress_type=zipfile.ZIP_DEFLATED)
+    finally:
+        raw.unlink(missing_ok=True)
+
+
 def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
+    """The actor's state dict, SB3's zip and a card with both SHA-256s; the same training gives the same bytes."""
     directory.mkdir(parents=True, exist_ok=True)
     with atomic_path(directory / ACTOR_FILE) as tmp:
         torch.save(model.actor.mu.state_dict(), tmp)
     with atomic_path(directory / SB3_FILE) as tmp:
-        model.save(str(tmp.with_suffix(".zip")))
-        tmp.with_suffix(".zip").replace(tmp)
-    full = {**card, "actor_sha256": _sha256(directory / ACTOR_FILE), "td3_zip_sha256": _sha256(directory / SB3_FILE)}
+        _write_td3_zip(model, tmp)
+    full = {**without_wall_clock(card), "actor_sha256": _sha256(directory / ACTOR_FILE),
+            "td3_zip_sha256": _sha256(directory / SB3_FILE)}
     with atomic_path(directory / CARD_FILE) as tmp:
         tmp.write_text(json.dumps(full, indent=2, sort_keys=True, default=str) + "\n")
     return directory

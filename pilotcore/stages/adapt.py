@@ -11,6 +11,7 @@ target as the yardstick; and TL vs TL + TD3 over the size of the design change (
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,8 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
             "evaluations": curves["evaluations"], "kept_actor_of_step": kept}
     residual.save_residual(model, models / "adapt" / maneuver_id, card)
 
+    print(f"[adapt {maneuver_id}] TD3 {config.timesteps:,} steps in {seconds:.0f} s "
+          f"({config.timesteps / seconds:.0f} env steps/s)", file=sys.stderr, flush=True)
     scratch_config = residual.replace_env(config, c_rl=config.scratch_c_rl)
     scratch, scratch_curves, scratch_seconds = residual.train(
         environments(None, scratch_config.env), scratch_config, f"td3-scratch {maneuver_id}", at("td3_scratch"),
@@ -209,10 +212,9 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
     for maneuver, result in results.items():
         rows = result["rows"]
         lines += [f"## {maneuver}", "",
-                  f"Training: {result['train_seconds']:.0f} s ({result['steps_per_s']:.0f} env steps/s), "
-                  f"{len(result['curve'])} episodes; the actor kept is the best evaluation (every "
+                  f"Training: {len(result['curve'])} episodes; the actor kept is the best evaluation (every "
                   f"{config.eval_every} steps, step 0 = TL alone; completed first, then the lowest PQR-MSE): step "
-                  f"{result['kept_actor_of_step']}. TD3 from scratch {result['scratch_seconds']:.0f} s: "
+                  f"{result['kept_actor_of_step']}. TD3 from scratch: "
                   f"{result['scratch_learned']['summary']}.", "",
                   "| policy | aircraft | P | Q | R | PQR | completed |", "|---|---|---|---|---|---|---|"]
         for row in rows.values():
@@ -295,7 +297,6 @@ def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: 
     write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt", curves, timeline="step")
     metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
                       for name, row in r["rows"].items()},
-                   "train_seconds": r["train_seconds"], "steps_per_s": r["steps_per_s"],
                    "kept_actor_of_step": r["kept_actor_of_step"],
                    "scratch_kept_actor_of_step": r["scratch_kept_actor_of_step"],
                    "td3_scratch_learned": r["scratch_learned"]["learned"],

@@ -95,14 +95,12 @@ def tl_table(tl: dict[str, Any]) -> list[str]:
         cells = [f"{_f(sweep[f'{w}pct']['pqr_mse'], 3)} {'✓' if sweep[f'{w}pct']['completed'] else '✗'}"
                  if f"{w}pct" in sweep else "—" for w in (0, 10, 20, 30, 40)]
         lines.append(f"| {maneuver} | " + " | ".join(cells) + " |")
-    lines += ["", "| maneuver | fine-tune s | epochs | trainable / total parameters | from scratch s |",
-              "|---|---|---|---|---|"]
+    lines += ["", "| maneuver | epochs | trainable / total parameters | from scratch, epochs |", "|---|---|---|---|"]
     for maneuver, rows in tl.items():
         s = rows.get("summary", {})
         counts = s.get("counts", {})
-        lines.append(f"| {maneuver} | {_f(s.get('fine_tune_seconds'), 3)} | {s.get('fine_tune_epochs', '—')} | "
-                     f"{counts.get('trainable', 0):,} / {counts.get('total', 0):,} | "
-                     f"{_f(s.get('scratch_seconds'), 3)} |")
+        lines.append(f"| {maneuver} | {s.get('fine_tune_epochs', '—')} | "
+                     f"{counts.get('trainable', 0):,} / {counts.get('total', 0):,} | {s.get('scratch_epochs', '—')} |")
     return [*lines, ""]
 
 
@@ -115,12 +113,11 @@ def adapt_table(ad: dict[str, Any]) -> list[str]:
             if row:
                 lines.append(f"| {maneuver} | {name} | {row['aircraft']} | {_mse_cells(row)} | "
                              f"{_yes(row['completed'])} |")
-    lines += ["", "| maneuver | deviation | C_RL | TL+TD3 (updated) / TL (nominal) | training s | env steps/s | "
-              "actor kept (step) | TD3 from scratch |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| maneuver | deviation | C_RL | TL+TD3 (updated) / TL (nominal) | actor kept (step) | "
+              "TD3 from scratch |", "|---|---|---|---|---|---|"]
     for maneuver, rows in ad.items():
         lines.append(f"| {maneuver} | {_f(rows.get('deviation'), 3)} | {_f(rows.get('c_rl'), 3)} | "
-                     f"{_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {_f(rows.get('train_seconds'), 3)} | "
-                     f"{_f(rows.get('steps_per_s'), 3)} | {rows.get('kept_actor_of_step', '')} | "
+                     f"{_f(rows.get('tl_td3_vs_tl_nominal'), 3)} | {rows.get('kept_actor_of_step', '')} | "
                      f"{rows.get('td3_scratch_summary', '')} |")
     sizes = sorted({size for rows in ad.values() for size in rows.get("change_sweep", {})},
                    key=lambda key: float(key[1:]))

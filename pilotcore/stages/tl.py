@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,7 @@ from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, heavier, model_mass_balance
 from pilotcore.data.demos import Limits, read_demo
-from pilotcore.data.io import atomic_path, write_json
+from pilotcore.data.io import atomic_path, without_wall_clock, write_json
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
@@ -113,6 +114,8 @@ def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos:
                 "normalisation": {"feature_min": lo.tolist(), "feature_span": span.tolist()},
                 "params": dataclasses.asdict(scratch_config), "training": scratch_training,
                 "metrics": rows["scratch"]})
+    print(f"[tl {maneuver_id}] fine-tuned in {training['train_seconds']:.1f} s, from scratch in "
+          f"{scratch_training['train_seconds']:.1f} s", file=sys.stderr, flush=True)
     summary = {"counts": counts, "demo": demo, "fine_tune_seconds": training["train_seconds"],
                "fine_tune_epochs": training["epochs_run"], "scratch_seconds": scratch_training["train_seconds"],
                "scratch_epochs": scratch_training["epochs_run"]}
@@ -132,9 +135,8 @@ def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
         lines += [f"## {maneuver}", "",
                   f"Fine-tuned {s['counts']['trainable']:,} of {s['counts']['total']:,} parameters "
                   f"({s['counts']['frozen']:,} frozen; paper {paper.TRANSFER_PARAMETERS['trainable']:,} of "
-                  f"{paper.TRANSFER_PARAMETERS['total']:,}) on {s['demo']['samples']} samples in "
-                  f"{s['fine_tune_seconds']:.1f} s ({s['fine_tune_epochs']} epochs); from scratch "
-                  f"{s['scratch_seconds']:.1f} s ({s['scratch_epochs']} epochs).", "",
+                  f"{paper.TRANSFER_PARAMETERS['total']:,}) on {s['demo']['samples']} samples, "
+                  f"{s['fine_tune_epochs']} epochs; from scratch {s['scratch_epochs']} epochs.", "",
                   "| policy | aircraft | P | Q | R | PQR | completed | grid | off-grid | outcome |",
                   "|---|---|---|---|---|---|---|---|---|---|",
                   f"| paper TL | target | {published['p_mse']:.4g} | {published['q_mse']:.4g} | "
@@ -195,6 +197,7 @@ def write_stage(results: dict[str, dict[str, Any]], metrics_path: Path, recordin
                    "other_trims": {f"{g['policy']}_{g['vt_fps']:g}_{g['h_ft']:g}": {
                        "completed": g["completed"], "pqr_mse": g["pqr_mse"]} for g in r["generalisation"]}}
                for m, r in results.items()}
+    metrics = without_wall_clock(metrics)
     write_json(metrics, metrics_path)
     write_reports(results, reports)
     return metrics
