@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
+import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -431,3 +434,30 @@ def test_bench_adapt_runs_the_single_environment_path_beside_a_lever_at_the_same
     assert first["speedup_vs_single_env"] == 1.0
     assert configured["speedup_vs_single_env"] == pytest.approx(configured["steps_per_s"] / first["steps_per_s"])
     assert all(np.isfinite(row["pqr_mse"]) and row["timesteps"] == 96 for row in result["rows"])
+
+
+_SAVE_TD3 = """
+import sys
+from pathlib import Path
+import pilotcore
+import gymnasium as gym
+from stable_baselines3 import TD3
+from pilotcore.learn.residual import _write_td3_zip
+model = TD3("MlpPolicy", gym.make("Pendulum-v1"), seed=0, learning_starts=10, policy_kwargs={"net_arch": [8]})
+model.learn(40)
+_write_td3_zip(model, Path(sys.argv[1]))
+"""
+
+
+@pytest.mark.unit
+def test_an_sb3_zip_has_the_same_bytes_from_two_processes_and_loads(tmp_path: Path) -> None:
+    """SB3's own save holds wall-clock times, this machine's kernel version and memory addresses; the written zip
+    holds none of them, so the adapt stage's models hash alike on any machine, and SB3 still loads it."""
+    from stable_baselines3 import TD3
+
+    for name in ("a.zip", "b.zip"):
+        subprocess.run([sys.executable, "-c", _SAVE_TD3, str(tmp_path / name)], check=True, capture_output=True)
+    assert (tmp_path / "a.zip").read_bytes() == (tmp_path / "b.zip").read_bytes()
+    with zipfile.ZipFile(tmp_path / "a.zip") as saved:
+        assert b" at 0x" not in saved.read("data") and b"Linux" not in saved.read("system_info.txt")
+    assert TD3.load(str(tmp_path / "a.zip")).num_timesteps == 40

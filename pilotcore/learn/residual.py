@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import random
+import re
 import sys
 import time
 import zipfile
@@ -529,12 +530,15 @@ def actor_network(net_arch: tuple[int, ...], n_observations: int = N_OBSERVATION
 
 
 SB3_WALL_CLOCK = ("start_time", "ep_info_buffer", "ep_success_buffer")
+_ADDRESS = re.compile(rb" at 0x[0-9a-f]+")
 """What an SB3 save would hold of the wall clock: the start time and the episode buffers' times."""
 
 
 def _write_td3_zip(model: TD3, path: Path) -> None:
-    """SB3's zip with the same bytes for the same model: no wall-clock fields, entries sorted and dated
-    1980-01-01, and a system-info entry naming the library versions only (SB3's names this machine's kernel)."""
+    """SB3's zip with the same bytes for the same model: no wall-clock fields, no memory addresses in the readable
+    descriptions of its ``data`` entry (SB3 loads the pickled ``:serialized:`` values beside them), entries sorted
+    and dated 1980-01-01, and a system-info entry naming the library versions only (SB3's names this machine's
+    kernel)."""
     import gymnasium
     import stable_baselines3
 
@@ -546,6 +550,8 @@ def _write_td3_zip(model: TD3, path: Path) -> None:
         with zipfile.ZipFile(raw) as source, zipfile.ZipFile(path, "w") as target:
             for name in sorted(source.namelist()):
                 data = versions.encode() if name == "system_info.txt" else source.read(name)
+                if name == "data":  # the readable descriptions beside each pickled class name memory addresses
+                    data = _ADDRESS.sub(b"", data)
                 target.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data,
                                 compress_type=zipfile.ZIP_DEFLATED)
     finally:
