@@ -17,12 +17,14 @@ bc:
     encoder_layers: 2
     decoder_hidden: 128
     head_hidden: [256, 128]
-  # Training budgets are sized to the 90-minute goal on 2 CPU cores from measured rates (561 windows/s for this
-  # model with bfloat16 autocast): BC 8 epochs (about 12 min for both maneuvers).
+  # Training budgets were sized to the 90-minute goal on 2 CPU cores from measured rates (561 windows/s for this
+  # model with bfloat16 autocast, native kernels): BC 8 epochs (about 12 min for both maneuvers).
   epochs: 8
   learning_rate: 0.001
   patience: 3
-  bf16: true
+  # float32: bfloat16 autocast has no portable form (oneDNN's bfloat16 LSTM is AVX-512/AMX only and rounds with the
+  # CPU's own instructions); true trains in bfloat16 with PILOT_KERNELS=native only (docs/reproducibility.md).
+  bf16: false
 
 cdagger:
   # 3 iterations of up to 8 epochs (early stopping on the validation loss, bc.patience) on 10,000 windows drawn
