@@ -676,7 +676,7 @@ def bench_bc_command(
     as_json: JsonOption = False,
 ) -> None:
     """Training windows/s (float32 vs bfloat16 autocast; the training loop per batch size), paper epoch time,
-    inference for 56 aircraft."""
+    inference for 56 aircraft; on params.yaml's ``bc.threads`` torch threads, as the pipeline trains."""
     from pilotcore.bench.bc import bench
     from pilotcore.learn.policy import PolicyArchitecture
     from pilotcore.stages.project import load_params
@@ -687,8 +687,9 @@ def bench_bc_command(
         raise PilotcoreError(f"--batch-sizes: expected comma-separated integers, got '{batch_sizes}'") from None
     if not sizes or min(sizes) < 1 or fit_windows < max(sizes):
         raise PilotcoreError(f"--batch-sizes/--fit-windows: need sizes >= 1 and at most {fit_windows} windows")
-    arch = load_params(params).bc.architecture if quick else PolicyArchitecture()
-    result = bench(arch, seconds, batch_sizes=sizes, fit_windows=fit_windows)
+    project = load_params(params)
+    arch = project.bc.architecture if quick else PolicyArchitecture()
+    result = bench(arch, seconds, threads=project.bc.threads, batch_sizes=sizes, fit_windows=fit_windows)
     if as_json:
         _print_json(result)
         return

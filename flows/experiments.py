@@ -106,18 +106,38 @@ def run_seeds(seeds: list[int], repo: Path = Path("."), extra: tuple[str, ...] =
     return out
 
 
+PIPELINE_INPUTS = ("params.yaml", "dvc.yaml", "datasets.dvc", "pilotcore", "flows")
+"""What a seed's experiment depends on: two commits equal here run the same pipeline (docs may differ)."""
+
+
+def _seeded_commits(repo: Path, depth: int = 100) -> list[str]:
+    """Commits of HEAD's history (newest first, ``depth`` back) that have ``seed-<n>`` experiments."""
+    seeded = {"".join(ref.split("/")[2:4]) for ref in _git("for-each-ref", "--format=%(refname)", "refs/exps/",
+                                                          cwd=repo).split()
+              if len(ref.split("/")) == 5 and ref.split("/")[4].startswith(PREFIX)}
+    return [sha for sha in _git("rev-list", f"--max-count={depth}", "HEAD", cwd=repo).split() if sha in seeded]
+
+
+def _same_pipeline(repo: Path, a: str, b: str) -> bool:
+    return subprocess.run(["git", "diff", "--quiet", a, b, "--", *PIPELINE_INPUTS], cwd=repo,
+                          check=False).returncode == 0
+
+
 def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None,
                  kernels: str = "") -> tuple[str, dict[int, dict[str, Any]]]:
     """The commit the seeds ran on (:func:`latest_seeded_commit`) and seed -> {stage: its metrics JSON} of its
     ``seed-<n>`` experiments (only ``seeds`` when given; one that is missing is an error naming the command that
-    makes it)."""
-    commit = latest_seeded_commit(repo)
+    makes it). A seed run on an older commit that runs the same pipeline (equal :data:`PIPELINE_INPUTS`; a commit
+    of documentation between the seeds) counts as run on the newest."""
+    commits = _seeded_commits(repo)
+    commit = commits[0] if commits else None
     suffix = f"-{kernels}" if kernels else ""
-    refs = {}
-    for name, ref in (experiment_refs(repo, commit) if commit else {}).items():
-        number = name[len(PREFIX) : len(name) - len(suffix)]
-        if name.startswith(PREFIX) and name.endswith(suffix) and number.isdigit():
-            refs[int(number)] = ref
+    refs: dict[int, str] = {}
+    for older in (c for c in commits if commit and _same_pipeline(repo, commit, c)):
+        for name, ref in experiment_refs(repo, older).items():
+            number = name[len(PREFIX) : len(name) - len(suffix)]
+            if name.startswith(PREFIX) and name.endswith(suffix) and number.isdigit():
+                refs.setdefault(int(number), ref)
     wanted = sorted(refs) if seeds is None else seeds
     missing = [s for s in wanted if s not in refs]
     if missing or not wanted:
