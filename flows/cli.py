@@ -1037,7 +1037,7 @@ def seeds_command(
         "--set", help="A further name=value for every seed's experiment (repeatable).")] = None,
     report_only: Annotated[bool, typer.Option(
         "--report-only", help="Aggregate the seeds' experiments already run; run none.")] = False,
-    kernels: Annotated[str, typer.Option(
+    kernel_set: Annotated[str, typer.Option(
         "--kernels", help="Also run the first seed on other math kernels (native: this CPU's own; avx2: native "
         "limited to AVX2), every stage again, and report what that moves beside what the seeds move.")] = "",
     out: Annotated[Path, typer.Option("--out", help="Markdown report to write (its JSON beside it).")] = Path(
@@ -1050,7 +1050,6 @@ def seeds_command(
     import datetime
 
     from flows.experiments import run_seeds, seed_metrics
-    from pilotcore import kernels as kernels_module
     from pilotcore.data.io import atomic_path, write_json
     from pilotcore.stages.report import update_page
     from pilotcore.stages.seeds import aggregate, rounding_table, seeds_markdown
@@ -1061,18 +1060,18 @@ def seeds_command(
         raise PilotcoreError(f"--seeds: expected comma-separated integers, got '{seeds}'") from None
     if not wanted:
         raise PilotcoreError("--seeds: no seed given")
-    ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()), kernels=kernels)
+    ran = [] if report_only else run_seeds(wanted, extra=tuple(settings or ()), kernels=kernel_set)
     commit, runs = seed_metrics(seeds=wanted)
     markdown = seeds_markdown(runs)
-    if kernels:
-        _, other = seed_metrics(seeds=wanted[:1], kernels=kernels)
-        markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernels} kernels (every stage re-run; what a "
+    if kernel_set:
+        _, other = seed_metrics(seeds=wanted[:1], kernels=kernel_set)
+        markdown += "\n".join(["", f"Seed {wanted[0]} again on {kernel_set} kernels (every stage re-run; what a "
                                "change of CPU moves, beside what a change of seed moves):", "",
-                               *rounding_table(runs, other, kernels), ""])
-    machine = kernels_module.describe()
+                               *rounding_table(runs, other, kernel_set), ""])
+    machine = kernels.describe()
     walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in ran if r["ran"])
     header = [f"# Results over seeds ({datetime.date.today().isoformat()})", "",
-              f"`pilot seeds --seeds {seeds}{f' --kernels {kernels}' if kernels else ''}` (`make seeds`): the "
+              f"`pilot seeds --seeds {seeds}{f' --kernels {kernel_set}' if kernel_set else ''}` (`make seeds`): the "
               f"experiments `seed-<n>` of commit {commit[:10]}, on {machine['cpu']}, {machine['cores']} cores, "
               f"{machine['mode']} kernels" + (f"; runs this time: {walls}" if walls else "") + ". "
               + ("The portable kernels give these numbers on any x86-64 CPU with AVX2, Intel or AMD."

@@ -46,18 +46,6 @@ def experiment_refs(repo: Path = Path("."), commit: str = "HEAD") -> dict[str, s
     return {ref.rsplit("/", 1)[1]: ref for ref in listed.split()}
 
 
-def latest_seeded_commit(repo: Path = Path("."), depth: int = 100) -> str | None:
-    """The newest commit of HEAD's history (``depth`` commits back) with ``seed-<n>`` experiments: the seeds
-    stay readable after later commits (documentation, the applied results) until the pipeline is run again."""
-    seeded = set()
-    for ref in _git("for-each-ref", "--format=%(refname)", "refs/exps/", cwd=repo).split():
-        parts = ref.split("/")  # refs/exps/<sha[:2]>/<sha[2:]>/<name>
-        if len(parts) == 5 and parts[4].startswith(PREFIX):
-            seeded.add(parts[2] + parts[3])
-    return next((sha for sha in _git("rev-list", f"--max-count={depth}", "HEAD", cwd=repo).split()
-                 if sha in seeded), None)
-
-
 KERNELS = {
     "native": {kernels.MODE_VARIABLE: "native"},
     "avx2": {kernels.MODE_VARIABLE: "native", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
@@ -125,7 +113,7 @@ def _same_pipeline(repo: Path, a: str, b: str) -> bool:
 
 def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None,
                  kernels: str = "") -> tuple[str, dict[int, dict[str, Any]]]:
-    """The commit the seeds ran on (:func:`latest_seeded_commit`) and seed -> {stage: its metrics JSON} of its
+    """The newest commit of HEAD's history that the seeds ran on and seed -> {stage: its metrics JSON} of its
     ``seed-<n>`` experiments (only ``seeds`` when given; one that is missing is an error naming the command that
     makes it). A seed run on an older commit that runs the same pipeline (equal :data:`PIPELINE_INPUTS`; a commit
     of documentation between the seeds) counts as run on the newest."""
@@ -160,13 +148,8 @@ STAGE_LINE = re.compile(r"^\s*(running stage|stage) '([^':]+)'", re.IGNORECASE)
 
 def machine() -> dict[str, Any]:
     """What ran it: the CPU model, its cores, the memory, the OS and Python (for a run's record)."""
-    model = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return {"cpu": model, "cores": os.cpu_count() or 1, "memory_gib": round(psutil.virtual_memory().total / 2**30, 1),
+    return {"cpu": kernels.cpu_model(), "cores": os.cpu_count() or 1,
+            "memory_gib": round(psutil.virtual_memory().total / 2**30, 1),
             "system": f"{platform.system()} {platform.release()}", "python": platform.python_version()}
 
 

@@ -21,6 +21,19 @@ os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 
 REPO = Path(__file__).resolve().parents[1]
+
+# The whole pipeline on budgets of seconds (the re-adaptation and reproducibility system tests).
+TINY_PROFILE = {
+    "sweep": {"grid": {"vt_fps": [700.0, 750.0], "h_ft": [15000.0]}, "maneuvers": ["split_s"], "chunks": 1},
+    "bc": {"architecture": {"window": 20, "encoder_hidden": 16, "encoder_layers": 1, "decoder_hidden": 8,
+                            "head_hidden": [16]}, "epochs": 2, "threads": 1},
+    "cdagger": {"iterations": 1, "epochs_per_iteration": 1, "gain_candidates": [1.0], "max_train_windows": 500},
+    "evaluate": {"off_grid_trims": 1, "perturbed_starts": 1},
+    "tl": {"epochs": 5, "patience": 5, "scratch_epochs": 2, "scratch_patience": 2, "weight_sweep": [0.0]},
+    "adapt": {"timesteps": 320, "eval_every": 160, "warmup_steps": 48, "critic_only_updates": 0,
+              "net_arch": [32, 32], "buffer_size": 2000, "change_sweep": [0.0], "threads": 1},
+}
+
 BIN = Path(sys.executable).parent
 
 

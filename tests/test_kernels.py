@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from conftest import BIN, project_copy, run_cmd
-from test_deploy import TINY_PROFILE
+from conftest import BIN, TINY_PROFILE, project_copy, run_cmd
 
 from pilotcore import kernels
 
