@@ -197,7 +197,7 @@ def write_stage(results: dict[str, dict[str, Any]], metrics_path: Path, recordin
                    "other_trims": {f"{g['policy']}_{g['vt_fps']:g}_{g['h_ft']:g}": {
                        "completed": g["completed"], "pqr_mse": g["pqr_mse"]} for g in r["generalisation"]}}
                for m, r in results.items()}
-    metrics = without_wall_clock(metrics)
+    metrics = dict(without_wall_clock(metrics))
     write_json(metrics, metrics_path)
     write_reports(results, reports)
     return metrics
