@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from pilotcore.learn.cdagger import METHODS
-from pilotcore.stages.cdagger import Iterations, run_maneuver
+from pilotcore.stages.cdagger import CDaggerInputs, Iterations, run_maneuver
 from pilotcore.stages.project import load_params
 
 
@@ -61,10 +61,9 @@ def main() -> int:
               f"{(row['off_grid'] or 0):.0%}, perturbed {(row['perturbed'] or 0):.0%}", flush=True)
         return record
 
-    result = run_maneuver(project, args.maneuver, run / "models" / "bc" / args.maneuver, run / "data" / "sweep",
-                          run / "data" / "references", run / data, run / stage, iterations=args.iterations,
-                          method=args.method, run_step=step)
-    final = result["final"]
+    inputs = CDaggerInputs(run / "models" / "bc", run / "data" / "sweep", run / "data" / "references", run / data,
+                           run / stage, method=args.method)
+    final = run_maneuver(project, args.maneuver, inputs, iterations=args.iterations, run_step=step).final
     print(f"selected: iteration {final['iteration']} (grid {final['completion_rate']:.0%}, PQR-MSE "
           f"{final['pqr_mse']:.4f})")
     if args.json:

@@ -22,11 +22,11 @@ from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.demos import Limits, read_demo
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.evaluate.rollout import fly_point
-from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path
 from pilotcore.stages.project import ProjectParams, load_params
 
 GAINS = ("kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")
-POINT = (750.0, 15000.0)
+POINT = PAPER_TRIM
 
 
 def ndi_rows(project: ProjectParams, maneuver_id: str) -> None:

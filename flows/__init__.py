@@ -47,6 +47,15 @@ def publish(key: str, report: Path, description: str) -> None:
         create_markdown_artifact(markdown=report.read_text() + "\n" + run_record(), key=key, description=description)
 
 
+def publish_metrics(key: str, title: str, metrics: dict[str, Any], columns: tuple[str, ...], description: str) -> None:
+    """A stage's metrics as a Prefect artifact under ``key``: ``title``, then :func:`metrics_table` of ``columns``
+    and the run record."""
+    from prefect.artifacts import create_markdown_artifact
+
+    create_markdown_artifact(markdown=f"{title}\n\n{metrics_table(metrics, columns)}\n{run_record()}", key=key,
+                             description=description)
+
+
 def run_record() -> str:
     """One markdown line for a run's record: the math kernels and what this machine is (never written into a stage
     output, whose bytes must not depend on the machine)."""

@@ -16,10 +16,10 @@ from pilotcore.stages.project import load_params
 
 
 @task
-def adapt_maneuver(params: Path, maneuver: str, tl_models: Path, references: Path, models: Path) -> dict[str, Any]:
-    result = adapt.adapt_maneuver(load_params(params), maneuver, tl_models, references, models, adapt.CHECKPOINTS)
+def adapt_maneuver(params: Path, maneuver: str, inputs: adapt.AdaptInputs) -> adapt.AdaptManeuver:
+    result = adapt.run_maneuver(load_params(params), maneuver, inputs)
     logger = get_run_logger()
-    for name, row in result["rows"].items():
+    for name, row in result.rows.items():
         logger.info("%s %s on %s: PQR-MSE %.5f, completed %s %s", maneuver, name, row["aircraft"],
                     row["pqr_mse"], row["completed"], row["terminated_reason"] or "")
     return result
@@ -29,9 +29,11 @@ def adapt_maneuver(params: Path, maneuver: str, tl_models: Path, references: Pat
 def adapt_flow(params: Path, tl_models: Path, references: Path, models: Path, metrics: Path, recording: Path,
                reports: Path, plots: Path) -> dict[str, Any]:
     project = load_params(params)
-    futures = {m: adapt_maneuver.submit(params, m, tl_models, references, models) for m in project.sweep.maneuvers}
-    result = adapt.write_stage(project, {m: future.result() for m, future in futures.items()}, metrics, recording,
-                               reports, plots)
-    shutil.rmtree(adapt.CHECKPOINTS, ignore_errors=True)
+    inputs = adapt.AdaptInputs(tl_models, references)
+    futures = {m: adapt_maneuver.submit(params, m, inputs) for m in project.sweep.maneuvers}
+    result = adapt.AdaptResult({m: future.result() for m, future in futures.items()})
+    written = adapt.write(project, result, adapt.AdaptOutputs(models, metrics, recording, reports, plots))
+    if inputs.checkpoints is not None:
+        shutil.rmtree(inputs.checkpoints, ignore_errors=True)
     publish("adapt-results", reports / "adapt.md", "residual TD3 on the updated target beside its baselines")
-    return result
+    return written

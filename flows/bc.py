@@ -2,28 +2,29 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
 
 from prefect import flow, task
-from prefect.artifacts import create_markdown_artifact
 
-from flows import metrics_table
+from flows import publish_metrics
 from pilotcore.stages import bc
 from pilotcore.stages.project import load_params
 
 
 @task
-def train_and_evaluate(params: Path, lake: Path, references: Path, models: Path, metrics: Path,
-                       recording: Path, reports: Path) -> dict[str, Any]:
-    return bc.run_stage(load_params(params), lake, references, models, metrics, recording, reports)
+def train_and_evaluate(params: Path, inputs: bc.BCInputs) -> bc.BCResult:
+    return bc.run(load_params(params), inputs)
 
 
 @flow(name="bc", log_prints=True)
 def bc_flow(params: Path, lake: Path, references: Path, models: Path, metrics: Path, recording: Path,
             reports: Path) -> dict[str, Any]:
-    result = train_and_evaluate(params, lake, references, models, metrics, recording, reports)
-    create_markdown_artifact(markdown="# Behaviour cloning at 750 ft/s, 15,000 ft (MSE rad²/s²)\n\n"
-                             + metrics_table(result, ("pqr_mse", "completed", "completion_rate")), key="bc-results",
-                             description="BC beside the NDI expert on the source")
-    return result
+    inputs = bc.BCInputs(lake, references)
+    result = train_and_evaluate(params, inputs)
+    written = bc.write(load_params(params), result, bc.BCOutputs(models, metrics, recording, reports))
+    shutil.rmtree(inputs.checkpoints, ignore_errors=True)
+    publish_metrics("bc-results", "# Behaviour cloning at 750 ft/s, 15,000 ft (MSE rad²/s²)", written,
+                    ("pqr_mse", "completed", "completion_rate"), "BC beside the NDI expert on the source")
+    return written

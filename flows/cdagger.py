@@ -17,11 +17,8 @@ from prefect import flow, get_run_logger, task
 
 from flows import maneuver_task_runner, publish
 from pilotcore import maneuvers
-from pilotcore.data.io import write_json
 from pilotcore.stages import cdagger
 from pilotcore.stages.project import load_params
-
-_NOT_METRICS = ("search", "training", "completion_reasons", "envelope", "rollouts")
 
 
 def _iteration_key(context: Any, parameters: dict[str, Any]) -> str:
@@ -45,15 +42,13 @@ def _iteration_task(iterations: cdagger.Iterations, k: int, key: str) -> dict[st
 
 
 @task(retries=1)
-def run_maneuver(params: Path, maneuver: str, bc_models: Path, lake: Path, references: Path, data: Path,
-                 models: Path, method: str, recordings: Path | None) -> dict[str, Any]:
-    result = cdagger.run_maneuver(load_params(params), maneuver, bc_models / maneuver, lake, references, data,
-                                  models, method=method, out_recordings=recordings, run_step=_iteration_task)
+def run_maneuver(params: Path, maneuver: str, inputs: cdagger.CDaggerInputs) -> cdagger.CDaggerManeuver:
+    result = cdagger.run_maneuver(load_params(params), maneuver, inputs, run_step=_iteration_task)
     logger = get_run_logger()
-    for h in result["history"]:
+    for h in result.history:
         logger.info("%s %s iteration %d: PQR-MSE %.5f at 750/15,000, completion: grid %.0f %%, off-grid %.0f %%, "
-                    "perturbed %.0f %%", method, maneuver, h["iteration"], h["pqr_mse"], 100 * h["completion_rate"],
-                    100 * h.get("off_grid_completion_rate", float("nan")),
+                    "perturbed %.0f %%", inputs.method, maneuver, h["iteration"], h["pqr_mse"],
+                    100 * h["completion_rate"], 100 * h.get("off_grid_completion_rate", float("nan")),
                     100 * h.get("perturbed_completion_rate", float("nan")))
     return result
 
@@ -63,14 +58,10 @@ def cdagger_flow(params: Path, bc_models: Path, lake: Path, references: Path, da
                  metrics: Path, method: str = "cdagger", recordings: Path | None = None,
                  reports: Path | None = None) -> dict[str, Any]:
     project = load_params(params)
-    futures = {m: run_maneuver.submit(params, m, bc_models, lake, references, data, models, method, recordings)
-               for m in project.sweep.maneuvers}
-    results = {m: future.result() for m, future in futures.items()}
-    summary = {m: {**{f"it{h['iteration']}" if h["iteration"] else "bc": {
-        k: v for k, v in h.items() if k not in _NOT_METRICS} for h in r["history"]},
-        "final": {k: v for k, v in r["final"].items() if k not in _NOT_METRICS}} for m, r in results.items()}
-    write_json(summary, metrics)
+    inputs = cdagger.CDaggerInputs(bc_models, lake, references, data, models, method, recordings)
+    futures = {m: run_maneuver.submit(params, m, inputs) for m in project.sweep.maneuvers}
+    result = cdagger.CDaggerResult(method, {m: future.result() for m, future in futures.items()})
+    written = cdagger.write(project, result, cdagger.CDaggerOutputs(models, metrics, reports))
     if reports is not None:
-        cdagger.write_reports(results, project, method, reports)
         publish(f"{method}-results", reports / f"{method}.md", f"{method} iterations per maneuver")
-    return summary
+    return written

@@ -10,6 +10,7 @@ had not finished.
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import os
 import platform
@@ -26,6 +27,7 @@ import psutil
 from pilotcore import kernels
 from pilotcore.data.io import atomic_path, write_json
 from pilotcore.errors import PilotcoreError
+from pilotcore.stages import seeds as seeds_stage
 
 SEEDED_SECTIONS = ("bc", "cdagger", "tl", "adapt")
 STAGE_METRICS = ("bc", "cdagger", "dagger", "tl", "adapt")
@@ -140,6 +142,17 @@ def seed_metrics(repo: Path = Path("."), seeds: list[int] | None = None,
             except PilotcoreError:
                 continue  # a stage the pipeline does not have
     return commit or "", out
+
+
+def seeds_payload(wanted: list[int], commit: str, runs: dict[int, dict[str, Any]], ran: list[dict[str, Any]],
+                  kernel_set: str = "", repo: Path = Path(".")) -> dict[str, Any]:
+    """``reports/seeds.json`` of ``pilot seeds`` (:func:`pilotcore.stages.seeds.payload`): the seeds, the commit
+    and the runs of :func:`seed_metrics` and :func:`run_seeds`, today's date and this machine, and (``kernel_set``,
+    a key of :data:`KERNELS`) the first seed's experiment on those kernels. ``reports/seeds.md`` and the README's
+    block are generated from it alone (:func:`pilotcore.stages.seeds.write_report`)."""
+    other = seed_metrics(repo, wanted[:1], kernel_set)[1] if kernel_set else None
+    return seeds_stage.payload(wanted, commit, runs, ran, date=datetime.date.today().isoformat(),
+                               machine=kernels.describe(), kernels=kernel_set, other=other)
 
 
 STAGE_LINE = re.compile(r"^\s*(running stage|stage) '([^':]+)'", re.IGNORECASE)

@@ -1,8 +1,11 @@
-"""The pipeline's stages in one place: each DVC stage of dvc.yaml, the modules whose code it runs, and the code
-dependencies dvc.yaml must list for it (the files of those modules' import closures, :mod:`pilotcore.closure`).
+"""The pipeline's stages in one place: each DVC stage of dvc.yaml, its ``pilot`` command and that command's path
+options, the modules whose code it runs, and the code dependencies dvc.yaml must list for it (the files of those
+modules' import closures, :mod:`pilotcore.closure`).
 
-``pilot dvc-deps`` compares dvc.yaml with this and, with ``--write``, rewrites each stage's code entries in place
-(data dependencies, comments and everything else are kept), so a new import can never be missing from dvc.yaml.
+The stage commands of ``pilot`` take their path options (flag, default, help) from here, so the command run bare
+reads and writes what dvc.yaml's ``cmd`` names. ``pilot dvc-deps`` compares dvc.yaml with this and, with
+``--write``, rewrites each stage's code entries in place (data dependencies, comments and everything else are
+kept), so a new import can never be missing from dvc.yaml.
 """
 
 from __future__ import annotations
@@ -22,32 +25,129 @@ CODE_ROOTS = ("pilotcore", "flows")
 
 
 @dataclass(frozen=True)
+class PathOption:
+    """One path option of a stage's ``pilot`` command."""
+
+    flag: str
+    """The option, such as ``--lake``."""
+    default: str
+    """The path dvc.yaml's ``cmd`` passes (where the ``cmd`` says ``${demos.folder}``, the value params.yaml gives
+    it)."""
+    help: str
+    """The option's help text."""
+    keyword: str = ""
+    """The keyword the command's flow or stage function takes the path as; empty: the flag's name
+    (``--bc-models``: ``bc_models``)."""
+
+    @property
+    def parameter(self) -> str:
+        """The keyword the path is passed as."""
+        return self.keyword or self.flag.removeprefix("--").replace("-", "_")
+
+
+@dataclass(frozen=True)
 class Stage:
-    """One DVC stage and the modules its command runs."""
+    """One DVC stage, the ``pilot`` command its ``cmd`` runs, that command's path options and the modules it runs.
+
+    A stage that runs another stage's command with paths of its own (``dagger``: ``pilot cdagger --method
+    dagger``) declares no path options: the command has those of the stage that declares them."""
 
     name: str
     """The stage's name in dvc.yaml."""
     modules: tuple[str, ...]
     """What the stage's ``pilot`` command calls: its flow module, or the library modules for the stages that run
     without a flow. The command-line parsing in ``flows.cli`` is not part of any stage's code."""
+    command: str = ""
+    """The ``pilot`` command (its words after ``pilot``) of the stage's ``cmd``; empty: the stage's name."""
+    inputs: tuple[PathOption, ...] = ()
+    """The path options of what the stage reads (dvc.yaml lists each, or files under it, as deps)."""
+    outputs: tuple[PathOption, ...] = ()
+    """The path options of what the stage writes (dvc.yaml lists each, or files under it, as outs or metrics)."""
+
+    @property
+    def words(self) -> tuple[str, ...]:
+        """The command's words after ``pilot``."""
+        return tuple((self.command or self.name).split())
+
+    @property
+    def paths(self) -> tuple[PathOption, ...]:
+        """Every path option of the command, inputs first, in the order the command lists them."""
+        return self.inputs + self.outputs
 
     def code(self) -> tuple[str, ...]:
         """The repository-relative files of the import closures of :attr:`modules`, sorted."""
         return tuple(sorted({f for module in self.modules for f in closure_files(module)}))
 
 
+_REFERENCES = PathOption("--references", "data/references", "Folder of references.")
+_LAKE = PathOption("--lake", "data/sweep", "The sweep's Parquet lake.")
+
 STAGES = (
-    Stage("trim", ("pilotcore.stages.trim",)),
-    Stage("references", ("pilotcore.maneuvers.reference",)),
-    Stage("demo_figures", ("pilotcore.evaluate.figures", "pilotcore.data.demos")),
-    Stage("sweep", ("flows.sweep",)),
-    Stage("bc", ("flows.bc",)),
-    Stage("cdagger", ("flows.cdagger",)),
-    Stage("dagger", ("flows.cdagger",)),
-    Stage("tl", ("flows.tl",)),
-    Stage("adapt", ("flows.adapt",)),
-    Stage("report", ("pilotcore.stages.report",)),
+    Stage("trim", ("pilotcore.stages.trim",), command="trim-grid", outputs=(
+        PathOption("--out", "data/trim/source.parquet", "Output Parquet."),
+        PathOption("--metrics", "metrics/trim.json", "Metrics JSON."),
+    )),
+    Stage("references", ("pilotcore.maneuvers.reference",), inputs=(
+        PathOption("--demos", "datasets/demos", "Folder of demonstrations."),
+    ), outputs=(
+        PathOption("--out", "data/references", "Output folder."),
+    )),
+    Stage("demo_figures", ("pilotcore.evaluate.figures", "pilotcore.data.demos"), command="demos plot", outputs=(
+        PathOption("--out", "reports/demos", "Folder of the PNG figures."),
+    )),
+    Stage("sweep", ("flows.sweep",), inputs=(
+        PathOption("--references", "data/references", "Folder of references.", keyword="references_dir"),
+    ), outputs=(
+        PathOption("--out", "data/sweep", "Parquet lake.", keyword="out_dir"),
+        PathOption("--metrics", "metrics/sweep.json", "Metrics JSON."),
+        PathOption("--report", "reports/sweep.md", "Markdown table."),
+        PathOption("--recording", "recordings/sweep.rrd", "Rerun recording."),
+    )),
+    Stage("bc", ("flows.bc",), inputs=(_LAKE, _REFERENCES), outputs=(
+        PathOption("--models", "models/bc", "Model directories go here."),
+        PathOption("--metrics", "metrics/bc.json", "Metrics JSON."),
+        PathOption("--recording", "recordings/bc.rrd", "Rerun recording."),
+        PathOption("--reports", "reports/bc", "Folder of the figures."),
+    )),
+    Stage("cdagger", ("flows.cdagger",), inputs=(
+        PathOption("--bc-models", "models/bc", "The bc stage's models."), _LAKE, _REFERENCES,
+    ), outputs=(
+        PathOption("--data", "data/cdagger", "Aggregated data per iteration."),
+        PathOption("--models", "models/cdagger", "Models per iteration."),
+        PathOption("--metrics", "metrics/cdagger.json", "Metrics JSON."),
+        PathOption("--recordings", "recordings/cdagger", "Folder for one Rerun file per iteration and maneuver."),
+        PathOption("--reports", "reports/cdagger", "Folder for the table and envelope maps."),
+    )),
+    Stage("dagger", ("flows.cdagger",), command="cdagger"),
+    Stage("tl", ("flows.tl",), inputs=(
+        PathOption("--demos", "datasets/demos", "Target demonstrations."), _REFERENCES,
+    ), outputs=(
+        PathOption("--models", "models", "Writes <models>/tl and <models>/tl_scratch."),
+        PathOption("--metrics", "metrics/tl.json", "Metrics JSON."),
+        PathOption("--recording", "recordings/tl.rrd", "Rerun file of every flight."),
+        PathOption("--reports", "reports/tl", "Folder for the table and figures."),
+    )),
+    Stage("adapt", ("flows.adapt",), inputs=(
+        PathOption("--tl-models", "models/tl", "The tl stage's policies."), _REFERENCES,
+    ), outputs=(
+        PathOption("--models", "models", "Writes <models>/adapt and <models>/adapt_scratch."),
+        PathOption("--metrics", "metrics/adapt.json", "Metrics JSON."),
+        PathOption("--recording", "recordings/adapt.rrd",
+                   "Rerun file of every flight (and <name>_training.rrd of the curves)."),
+        PathOption("--reports", "reports/adapt", "Folder for the table and figures."),
+        PathOption("--plots", "plots/adapt", "Folder of DVC plot files."),
+    )),
+    Stage("report", ("pilotcore.stages.report",), inputs=(
+        PathOption("--metrics", "metrics", "Folder of the stages' metrics JSON."),
+    ), outputs=(
+        PathOption("--out", "reports/results.md", "Markdown file to write."),
+    )),
 )
+
+
+def stage(name: str) -> Stage:
+    """The stage called ``name`` in dvc.yaml."""
+    return {s.name: s for s in STAGES}[name]
 
 
 def _is_code(dep: str) -> bool:

@@ -24,15 +24,13 @@ from flows import publish
 from pilotcore import hold
 from pilotcore.evaluate.rollout import Rollout
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT
-from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.stages import sweep
 from pilotcore.stages.project import ProjectParams, load_params
 
 
 @task(retries=2, retry_delay_seconds=1)
-def load_references(project: ProjectParams, references_dir: Path) -> dict[str, Any]:
-    return {m: load_reference(reference_path(references_dir, project.sweep.demo_trim, m))
-            for m in project.sweep.maneuvers}
+def load_references(project: ProjectParams, inputs: sweep.SweepInputs) -> dict[str, Any]:
+    return sweep.references(project, inputs)
 
 
 @task
@@ -41,9 +39,8 @@ def fly_chunk(project: ProjectParams, chunk: sweep.Chunk, reference: Any) -> lis
 
 
 @task(retries=2, retry_delay_seconds=1)
-def write_outputs(project: ProjectParams, results: dict[str, list[Rollout]], out_dir: Path, metrics: Path,
-                  report: Path, recording: Path, references_dir: Path) -> dict[str, Any]:
-    return sweep.write_lake(project, results, out_dir, metrics, report, recording, references_dir)
+def write_outputs(project: ProjectParams, result: sweep.SweepResult, outputs: sweep.SweepOutputs) -> dict[str, Any]:
+    return sweep.write(project, result, outputs)
 
 
 def task_runner(project: ProjectParams) -> Any:
@@ -64,7 +61,8 @@ def sweep_flow_for(project: ProjectParams) -> Any:
     @flow(name="sweep", task_runner=task_runner(project), log_prints=True)
     def sweep_flow(references_dir: Path, out_dir: Path, metrics: Path, report: Path, recording: Path,
                    checkpoints: Path = CHECKPOINT_ROOT / "sweep") -> dict[str, Any]:
-        references = load_references(project, references_dir)
+        inputs = sweep.SweepInputs(references_dir)
+        references = load_references(project, inputs)
         work = sweep.chunks(project)
         saved = [checkpoints / f"{sweep.chunk_key(project, c, references[c.maneuver])}.npz" for c in work]
         flown: dict[int, list[Rollout]] = {}
@@ -86,12 +84,8 @@ def sweep_flow_for(project: ProjectParams) -> Any:
             done = sum(r.completed for r in flown[i])
             print(f"sweep: chunk {len(flown)}/{len(work)} ({work[i].maneuver}, {len(work[i].points)} trims): "
                   f"{done} completed")
-        results: dict[str, list[Rollout]] = {m: [] for m in project.sweep.maneuvers}
-        for i, chunk in enumerate(work):
-            results[chunk.maneuver] += flown[i]
-        for rollouts in results.values():
-            rollouts.sort(key=lambda r: (r.vt_fps, r.h_ft))
-        metrics_out = write_outputs(project, results, out_dir, metrics, report, recording, references_dir)
+        result = sweep.collect(project, inputs, work, flown)
+        metrics_out = write_outputs(project, result, sweep.SweepOutputs(out_dir, metrics, report, recording))
         publish("sweep-results", report, "NDI replications of the demos over the trim grid")
         shutil.rmtree(checkpoints, ignore_errors=True)
         return metrics_out

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from pilotcore.maneuvers.reference import PAPER_TRIM
 from pilotcore.stages import airframes
 from pilotcore.stages.project import load_params
 
@@ -17,7 +18,7 @@ def test_another_jet_becomes_the_target_at_the_demo_trim_only(repo_root: Path) -
     target = airframes.as_target(project, "jsbsim:T38")
     assert target.fleet.targets["target"].model == "T38" and not target.fleet.targets["target"].fbw_override
     assert target.fleet.targets["updated_target"] == project.fleet.targets["updated_target"]
-    assert list(target.sweep.grid.points()) == [(750.0, 15000.0)]
+    assert list(target.sweep.grid.points()) == [PAPER_TRIM]
     assert target.evaluate.off_grid_trims == 0 and target.tl.weight_sweep == ()
     assert airframes.as_target(project, "target").fleet.targets == project.fleet.targets
 

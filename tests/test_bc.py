@@ -84,7 +84,9 @@ def lake(repo_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Pat
                                                                     maneuvers=("split_s",)))
     chunk = sweep.chunks(project)[0]
     rollouts = sweep.run_chunk(project, chunk, load_reference(reference_path(refs, project.sweep.demo_trim, "split_s")))
-    sweep.write_lake(project, {"split_s": rollouts}, out / "lake", out / "m.json", out / "r.md", out / "s.rrd", refs)
+    sweep.write(project, sweep.SweepResult({"split_s": rollouts}, sweep.reference_demos(
+        project, sweep.SweepInputs(refs), ["split_s"])),
+        sweep.SweepOutputs(out / "lake", out / "m.json", out / "r.md", out / "s.rrd"))
     return out / "lake", refs
 
 

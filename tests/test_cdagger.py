@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -25,7 +26,7 @@ from pilotcore.evaluate.coverage import off_grid_points
 from pilotcore.evaluate.rollout import RolloutConfig
 from pilotcore.learn import bc, cdagger
 from pilotcore.learn.policy import load_model, save_model
-from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path, write_references
 from pilotcore.record import read_entity_rows
 from pilotcore.stages import cdagger as cdagger_stage
 from pilotcore.stages import sweep
@@ -96,10 +97,16 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
     chunk = sweep.chunks(project)[0]
     reference = load_reference(reference_path(refs, project.sweep.demo_trim, "chandelle"))
     rollouts = sweep.run_chunk(project, chunk, reference)
-    sweep.write_lake(project, {"chandelle": rollouts}, out / "lake", out / "m.json", out / "r.md", out / "s.rrd", refs)
+    sweep.write(project, sweep.SweepResult({"chandelle": rollouts}, sweep.reference_demos(
+        project, sweep.SweepInputs(refs), ["chandelle"])),
+        sweep.SweepOutputs(out / "lake", out / "m.json", out / "r.md", out / "s.rrd"))
     model, card = bc.train_policy(out / "lake", "chandelle", project.bc)
     save_model(model, out / "bc" / "chandelle", card)
     return project, out, refs
+
+
+def _inputs(out: Path, refs: Path, root: Path, **options: Any) -> cdagger_stage.CDaggerInputs:
+    return cdagger_stage.CDaggerInputs(out / "bc", out / "lake", refs, root / "data", root / "models", **options)
 
 
 def _files(root: Path) -> dict[str, str]:
@@ -112,8 +119,7 @@ def straight(setup, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[n
     """An uninterrupted run (the reference the interrupted ones must reproduce)."""
     project, out, refs = setup
     root = tmp_path_factory.mktemp("straight")
-    result = cdagger_stage.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
-                                  root / "data", root / "models")
+    result = cdagger_stage.run_maneuver(project, "chandelle", _inputs(out, refs, root))
     return root, result
 
 
@@ -121,18 +127,26 @@ def straight(setup, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[n
 def test_interrupted_run_resumes_with_identical_results(setup, straight, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     project, out, refs = setup
     root, reference = straight
-    args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
+    inputs = _inputs(out, refs, tmp_path / "b")
     # "Interrupted" after iteration 1, then the full run resumes from what iteration 1 left on disk.
-    cdagger_stage.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models", iterations=1)
+    cdagger_stage.run_maneuver(project, "chandelle", inputs, iterations=1)
     first_card = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
-    resumed = cdagger_stage.run_maneuver(*args, tmp_path / "b" / "data", tmp_path / "b" / "models")
+    resumed = cdagger_stage.run_maneuver(project, "chandelle", inputs)
     again = json.loads((tmp_path / "b" / "models" / "chandelle" / "iter_1" / "card.json").read_text())
     assert again["weights_sha256"] == first_card["weights_sha256"]  # iteration 1 was reused, not re-run
-    a, _ = load_model(root / "models" / "chandelle")
-    b, _ = load_model(tmp_path / "b" / "models" / "chandelle")
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+    assert not (tmp_path / "b" / "models" / "chandelle" / "card.json").exists()  # the handed-on copy: write's
+    for (name, x), (_, y) in zip(reference.model.state_dict().items(), resumed.model.state_dict().items(),
+                                 strict=True):
         assert torch.equal(x, y), name
-    assert [h["pqr_mse"] for h in reference["history"]] == [h["pqr_mse"] for h in resumed["history"]]
+    assert [h["pqr_mse"] for h in reference.history] == [h["pqr_mse"] for h in resumed.history]
+    result = cdagger_stage.CDaggerResult("cdagger", {"chandelle": resumed})
+    metrics = cdagger_stage.write(project, result, cdagger_stage.CDaggerOutputs(
+        tmp_path / "b" / "models", tmp_path / "cdagger.json", tmp_path / "reports"))
+    assert json.loads((tmp_path / "cdagger.json").read_text()) == json.loads(json.dumps(metrics))
+    assert set(metrics["chandelle"]) == {"bc", *(f"it{h['iteration']}" for h in resumed.history[1:]), "final"}
+    _, card = load_model(tmp_path / "b" / "models" / "chandelle")
+    assert card["selected_iteration"] == resumed.final["iteration"]
+    assert (tmp_path / "reports" / "cdagger.md").exists()
     assert _files(root / "data") and _files(root / "data") == _files(tmp_path / "b" / "data")
 
 
@@ -142,26 +156,26 @@ def test_stale_partition_files_do_not_leak_into_a_resumed_run(setup, straight, t
     and removed when the iteration re-runs."""
     project, out, refs = setup
     _, reference = straight
-    args = (project, "chandelle", out / "bc" / "chandelle", out / "lake", refs)
-    cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    inputs = _inputs(out, refs, tmp_path)
+    cdagger_stage.run_maneuver(project, "chandelle", inputs, iterations=1)
     partition = tmp_path / "data" / "iter=1" / "maneuver=chandelle"
     first = sorted(partition.glob("*.parquet"))[0]
     stale = partition / "chandelle-vt700-h15000-cg9-it1.parquet"
     stale.write_bytes(first.read_bytes())
-    resumed = cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models")
-    assert [h["pqr_mse"] for h in resumed["history"]] == [h["pqr_mse"] for h in reference["history"]]
+    resumed = cdagger_stage.run_maneuver(project, "chandelle", inputs)
+    assert [h["pqr_mse"] for h in resumed.history] == [h["pqr_mse"] for h in reference.history]
     (tmp_path / "models" / "chandelle" / "iter_1" / "card.json").unlink()  # force iteration 1 to re-run
-    cdagger_stage.run_maneuver(*args, tmp_path / "data", tmp_path / "models", iterations=1)
+    cdagger_stage.run_maneuver(project, "chandelle", inputs, iterations=1)
     assert not stale.exists()
 
 
 @pytest.mark.integration
 def test_off_grid_trims_and_perturbed_starts_are_evaluated_but_never_trained_on(straight) -> None:  # type: ignore[no-untyped-def]
     root, result = straight
-    final = result["history"][-1]
+    final = result.history[-1]
     (vt, h), = off_grid_points(RolloutConfig(off_grid_trims=1, perturbed_starts=2))
     assert 600.0 <= vt <= 900.0 and 10000.0 <= h <= 20000.0
-    assert [row[:2] + row[4:] for row in final["envelope"]] == [[750.0, 15000.0, False], [700.0, 15000.0, False],
+    assert [row[:2] + row[4:] for row in final["envelope"]] == [[*PAPER_TRIM, False], [700.0, 15000.0, False],
                                                                  [vt, h, True]]
     assert set(final["perturbed"]) >= {"completion_rate", "margin_min"} and "off_grid_completion_rate" in final
     assert set(final["margin_min"]) == {"heading_deg", "exit_bank_deg", "altitude_ft", "airspeed_fps", "alpha_deg",
@@ -173,10 +187,9 @@ def test_off_grid_trims_and_perturbed_starts_are_evaluated_but_never_trained_on(
 @pytest.mark.integration
 def test_dagger_baseline_mixes_by_beta_through_the_same_code(setup, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     project, out, refs = setup
-    result = cdagger_stage.run_maneuver(project, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
-                                  tmp_path / "data", tmp_path / "models", method="dagger",
-                                  out_recordings=tmp_path / "rec")
-    first, second = result["history"][1], result["history"][2]
+    result = cdagger_stage.run_maneuver(project, "chandelle",
+                                        _inputs(out, refs, tmp_path, method="dagger", recordings=tmp_path / "rec"))
+    first, second = result.history[1], result.history[2]
     assert first["expert_probability"] == 1.0 and first["lambda_sum"] == 0.0  # iteration 1: all expert
     assert second["expert_probability"] == 0.5 and 0.35 < second["lambda_fraction"] < 0.65
     rows = read_entity_rows(tmp_path / "rec" / "chandelle" / "iter_2.rrd")
@@ -304,8 +317,7 @@ def test_a_stable_set_the_expert_itself_leaves_is_refused_before_any_iteration(s
         project.cdagger, stable=dataclasses.replace(project.cdagger.stable, nz_max_g=2.0)))
     with pytest.raises(ConfigError, match=r"cdagger.stable: the NDI expert itself leaves X_stable on the chandelle "
                                           r"at 750/15000: nz_max_g \(3\.\d+\)"):
-        cdagger_stage.run_maneuver(narrow, "chandelle", out / "bc" / "chandelle", out / "lake", refs,
-                                   tmp_path / "data", tmp_path / "models")
+        cdagger_stage.run_maneuver(narrow, "chandelle", _inputs(out, refs, tmp_path))
     assert not (tmp_path / "models").exists()
 
 

@@ -1,8 +1,11 @@
-"""The ``pilot`` command: its documented JSON shapes (docs/cli.md), one-line errors, nothing half-written."""
+"""The ``pilot`` command: its documented JSON shapes (docs/cli.md), one-line errors, nothing half-written, and a
+``pilot --help`` that lists every command without importing the modules that run them."""
 
 from __future__ import annotations
 
+import importlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,9 +15,10 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import typer
 from typer.testing import CliRunner
 
-from flows.cli import app
+from flows.cli import COMMAND_MODULES, GROUP_MODULES, app, command_index
 from pilotcore.data.io import read_metadata
 from pilotcore.data.schema import OBSERVATION_COLUMNS
 
@@ -183,3 +187,38 @@ def test_airframes_refuses_an_unknown_aircraft_before_any_work(tmp_path: Path) -
                                       str(tmp_path / "a.md")])
     assert result.exit_code == 2 and "no JSBSim model 'nope'" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "a.md").exists()
+
+
+@pytest.mark.unit
+def test_the_help_listing_is_every_command_of_the_modules_with_its_own_help() -> None:
+    """What ``pilot --help`` lists from the modules' source is what the modules register: every command, once,
+    in module order, with the help the loaded command shows."""
+    root = typer.main.get_command(app)
+    registered: list[str] = []
+    for module in COMMAND_MODULES:
+        registered += typer.main.get_group(importlib.import_module(module).app).commands
+    registered += [module.rsplit(".", 1)[1] for module in GROUP_MODULES]
+    assert list(command_index()) == registered == root.list_commands(None)  # type: ignore[attr-defined]
+    for name, (module, help_text) in command_index().items():
+        command = root.get_command(None, name)  # type: ignore[attr-defined]
+        assert (command.name, command.help) == (name, help_text), module
+        assert help_text, f"{name}: no help"
+
+
+@pytest.mark.unit
+def test_help_imports_neither_torch_nor_prefect_nor_a_command_module() -> None:
+    done = subprocess.run([sys.executable, "-X", "importtime", "-m", "flows.cli", "--help"], capture_output=True,
+                          text=True, timeout=60, check=False)
+    assert done.returncode == 0 and "trim-grid" in done.stdout, done.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")}
+    heavy = {name for name in imported if name.split(".")[0] in ("torch", "prefect", "matplotlib")}
+    assert heavy == set() and imported.isdisjoint({*COMMAND_MODULES, *GROUP_MODULES})
+
+
+@pytest.mark.unit
+def test_a_mistyped_worker_count_stops_a_flow_command_in_one_line() -> None:
+    """The flows read PILOT_WORKERS when their module loads: a mistyped one is one line, exit 2, before any run."""
+    done = subprocess.run([sys.executable, "-m", "flows.cli", "tl", "--help"], capture_output=True, text=True,
+                          timeout=120, check=False, env={**os.environ, "PILOT_WORKERS": "two"})
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr.strip() == "error: PILOT_WORKERS: expected a whole number of processes, got 'two'"

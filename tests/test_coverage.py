@@ -14,7 +14,7 @@ from pilotcore.data.demos import Limits
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate.coverage import coverage_record, fly_sets, off_grid_points
 from pilotcore.evaluate.rollout import NDIPolicy, RolloutConfig
-from pilotcore.maneuvers.reference import load_reference, reference_path, write_references
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path, write_references
 from pilotcore.stages.project import load_params
 
 
@@ -48,7 +48,7 @@ def test_the_expert_flies_off_grid_and_perturbed_starts_with_margins(repo_root: 
                                                 min_samples=project.demos.min_samples))
     reference = load_reference(reference_path(tmp_path, project.sweep.demo_trim, "chandelle"))
     sets = fly_sets(make_aircraft("source", project.fleet), NDIPolicy(project.ndi), reference, maneuver, config,
-                    [(750.0, 15000.0)], (750.0, 15000.0))
+                    [PAPER_TRIM], PAPER_TRIM)
     assert [len(sets[name]) for name in ("grid", "off_grid", "perturbed")] == [1, 3, 3]
     starts = np.array([r.table[0, :] for r in sets["perturbed"]])
     assert np.ptp(starts[:, ObsIndex.ALPHA_RAD]) > 0.0  # alpha differs between the perturbed starts

@@ -19,6 +19,7 @@ from flows.cli import app
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.control.recording import record, write_recorded
 from pilotcore.data.demos import Limits, validate
+from pilotcore.maneuvers.reference import PAPER_TRIM
 from pilotcore.stages.project import load_params
 
 runner = CliRunner()
@@ -29,7 +30,7 @@ LIMITS = Limits()
 def good_demo(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
     project = load_params(repo_root / "params.yaml")
     source = make_aircraft("source", project.fleet)
-    flight, meta = record(source, "split_s", 750.0, 15_000.0, project.demos.pilot, 1, 0.05)
+    flight, meta = record(source, "split_s", *PAPER_TRIM, project.demos.pilot, 1, 0.05)
     return write_recorded(flight, meta, tmp_path_factory.mktemp("good") / "demo.parquet", LIMITS)
 
 

@@ -188,8 +188,9 @@ def test_nan_mid_rollout_is_terminated_with_its_reason_and_never_enters_the_lake
     assert np.isfinite(blown.table[:, :N_OBSERVATION_COLUMNS]).all(), "a NaN row was kept in the rollout table"
     assert blown.duration_s < 2.1  # measured 1.95 s (NaN commands from 2.0 s on); regression check
     assert fine.completed, fine.completion_reasons
-    sweep.write_lake(project, {"split_s": rollouts}, tmp_path / "lake", tmp_path / "m.json", tmp_path / "r.md",
-                     tmp_path / "s.rrd", refs)
+    sweep.write(project, sweep.SweepResult({"split_s": rollouts}, sweep.reference_demos(
+        project, sweep.SweepInputs(refs), ["split_s"])),
+        sweep.SweepOutputs(tmp_path / "lake", tmp_path / "m.json", tmp_path / "r.md", tmp_path / "s.rrd"))
     written = [pq.read_table(p) for p in (tmp_path / "lake").rglob("*.parquet")]
     assert {t.column("rollout_id")[0].as_py() for t in written} == {"fine"}
     for table in written:

@@ -12,6 +12,7 @@ from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.control.pilot import SyntheticPilot, fly
 from pilotcore.data.schema import ObsIndex
+from pilotcore.maneuvers.reference import PAPER_TRIM
 from pilotcore.stages.project import load_params
 
 pytestmark = pytest.mark.unit
@@ -36,7 +37,7 @@ def test_pilot_completes_every_demo_maneuver(project, aircraft: str, maneuver: s
 
 def test_same_seed_same_flight_other_seed_other_tremor(project) -> None:  # type: ignore[no-untyped-def]
     def run(seed: int) -> np.ndarray:
-        return fly(make_aircraft("target", project.fleet), maneuvers.SPLIT_S, 750.0, 15_000.0, project.demos.pilot,
+        return fly(make_aircraft("target", project.fleet), maneuvers.SPLIT_S, *PAPER_TRIM, project.demos.pilot,
                    seed=seed).table
 
     a, b, c = run(1), run(1), run(2)
@@ -53,7 +54,7 @@ def test_pilot_reacts_after_its_reaction_delay_through_a_lag(project) -> None:  
         "hold", roll="bank", pitch="hold_pitch", throttle=0.5, bank_deg=0.0, max_duration_s=99.0),))
     pilot = SyntheticPilot(hold, config, np.array([0.5, -0.03, 0.0, 0.0]), dt_s=0.05, seed=0)
     level = np.zeros(18)
-    level[[ObsIndex.VT_FPS, ObsIndex.H_FT, ObsIndex.NZ_G]] = 750.0, 15_000.0, 1.0
+    level[[ObsIndex.VT_FPS, ObsIndex.H_FT, ObsIndex.NZ_G]] = (*PAPER_TRIM, 1.0)
     ailerons = []
     for k in range(30):
         obs = level.copy()
@@ -69,7 +70,7 @@ def test_pilot_reacts_after_its_reaction_delay_through_a_lag(project) -> None:  
 
 def test_assessment_rejects_a_maneuver_not_flown(project) -> None:  # type: ignore[no-untyped-def]
     aircraft = make_aircraft("source", project.fleet)
-    aircraft.reset_to(750.0, 15_000.0)
+    aircraft.reset_to(*PAPER_TRIM)
     rows = []
     for _ in range(200):
         aircraft.step(aircraft.trim_commands, n_steps=5)
@@ -93,7 +94,7 @@ def test_pilot_flies_other_jets_after_feeling_them_out(project, aircraft: str, m
         assert flight.assessment.completed, (aircraft, maneuver, vt, h, flight.assessment.reasons, flight.departed)
     if maneuver == "split_s":
         fixed = dataclasses.replace(project.demos.pilot, adapt=False)
-        flight = fly(make_aircraft(aircraft, project.fleet), maneuvers.SPLIT_S, 750.0, 15_000.0, fixed, seed=5)
+        flight = fly(make_aircraft(aircraft, project.fleet), maneuvers.SPLIT_S, *PAPER_TRIM, fixed, seed=5)
         assert not flight.assessment.completed
 
 
@@ -114,12 +115,12 @@ def test_familiarisation_measures_the_airframe(project) -> None:  # type: ignore
     pull-through; its roll answers like the F-16's, so roll keeps the F-16's gain."""
     from pilotcore.control.pilot import familiarise, stick_gains
 
-    f16 = familiarise(make_aircraft("target", project.fleet), 750.0, 15_000.0)
+    f16 = familiarise(make_aircraft("target", project.fleet), *PAPER_TRIM)
     reference = project.demos.pilot.reference_airframe
     assert (f16.roll_rps_per_stick, f16.pitch_rps_per_stick) == pytest.approx(reference[:2], abs=0.01)
     assert f16.trim_throttle == pytest.approx(reference[3], abs=0.001)
     assert stick_gains(project.demos.pilot, f16)[0].tolist() == [1.0, 1.0, 1.0]
-    t38 = familiarise(make_aircraft("jsbsim:T38", project.fleet), 750.0, 15_000.0)
+    t38 = familiarise(make_aircraft("jsbsim:T38", project.fleet), *PAPER_TRIM)
     assert t38.pitch_rps_per_stick == pytest.approx(0.78, abs=0.02)
     gains, steer = stick_gains(project.demos.pilot, t38)
     overdrive = project.demos.pilot.overdrive

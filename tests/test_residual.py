@@ -30,7 +30,7 @@ from pilotcore.learn.bc import TorchPolicy, normaliser
 from pilotcore.learn.load import load_policy
 from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, save_model
 from pilotcore.maneuvers import SPLIT_S
-from pilotcore.maneuvers.reference import write_references
+from pilotcore.maneuvers.reference import PAPER_TRIM, write_references
 from pilotcore.record import read_entity_rows
 from pilotcore.stages import adapt
 from pilotcore.stages.project import load_params
@@ -65,7 +65,7 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
 
 def _env(project, model, reference, c_rl: float = 0.1, aircraft: str = "target",  # type: ignore[no-untyped-def]
          integral: float = 0.0):
-    return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project.fleet), reference, [(750.0, 15000.0)],
+    return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project.fleet), reference, [PAPER_TRIM],
                                    TorchPolicy(model), env.EnvConfig(c_rl=c_rl, integral_scale_rad=integral))
 
 
@@ -75,7 +75,7 @@ def test_env_passes_check_env_and_is_registered(setup) -> None:  # type: ignore[
     check_env(_env(project, model, reference), skip_render_check=True)
     env.register()
     made = gym.make(env.ENV_ID, make_aircraft=lambda: make_aircraft("target", project.fleet), reference=reference,
-                    trims=[(750.0, 15000.0)], base_policy=TorchPolicy(model))
+                    trims=[PAPER_TRIM], base_policy=TorchPolicy(model))
     obs, _ = made.reset(seed=0)
     assert obs.shape == (env.N_OBSERVATIONS,) and np.all(np.abs(obs) <= 1.0)
 
@@ -155,7 +155,7 @@ def test_residual_starts_at_exactly_zero_and_targets_follow_their_own_schedule(s
 
 def _vec(project, model, reference, n: int, sync: int = 0, c_rl: float = 0.1):  # type: ignore[no-untyped-def]
     return vecenv.ManeuverTrackingVecEnv(lambda: make_aircraft("target", project.fleet), reference,
-                                         [(750.0, 15000.0)], TorchPolicy(model), env.EnvConfig(c_rl=c_rl), n, 0, sync)
+                                         [PAPER_TRIM], TorchPolicy(model), env.EnvConfig(c_rl=c_rl), n, 0, sync)
 
 
 @pytest.mark.integration
@@ -252,7 +252,7 @@ def test_evaluator_controller_flies_exactly_what_the_env_flies(setup, integral: 
             break
     controller = residual.ResidualController(TorchPolicy(model), actor, reference, config)
     run = evaluate_points(make_aircraft("target", project.fleet), controller, reference, SPLIT_S, project.evaluate,
-                          [(750.0, 15000.0)])[0]
+                          [PAPER_TRIM])[0]
     flown = run.table[1 : len(rates) + 1, ObsIndex.P_RPS : ObsIndex.R_RPS + 1]
     assert np.allclose(flown, np.array(rates)[: len(flown)], atol=1e-9)
 
@@ -264,9 +264,16 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
         project, sweep=dataclasses.replace(project.sweep, maneuvers=("split_s",)),
         adapt=dataclasses.replace(project.adapt, timesteps=200, change_sweep=(0.0, 1.0), threads=1,
                                   net_arch=(32, 32), warmup_steps=48, eval_every=96, n_envs=4, critic_only_updates=0))
-    metrics = adapt.run_stage(project, out / "tl", refs, tmp_path / "models", tmp_path / "adapt.json",
-                              tmp_path / "adapt.rrd", tmp_path / "reports", tmp_path / "plots", tmp_path / "ckpt")
-    assert not (tmp_path / "ckpt").exists(), "training checkpoints outlived the finished stage"
+    result = adapt.run(project, adapt.AdaptInputs(out / "tl", refs, tmp_path / "ckpt"))
+    assert not (tmp_path / "models").exists()  # run computes (and checkpoints its training); only write writes
+    assert {p.name for p in (tmp_path / "ckpt").iterdir()} == {"split_s-tl_td3.pt", "split_s-td3_scratch.pt"}
+    metrics = adapt.write(project, result, adapt.AdaptOutputs(tmp_path / "models", tmp_path / "adapt.json",
+                                                              tmp_path / "adapt.rrd", tmp_path / "reports",
+                                                              tmp_path / "plots"))
+    assert metrics == result.metrics(tmp_path / "adapt.rrd")
+    loaded, _ = residual.load_residual(tmp_path / "models" / "adapt" / "split_s")  # what run flew is what was written
+    flown = result.maneuvers["split_s"].tl_td3.actor_state
+    assert all(torch.equal(v, flown[k]) for k, v in loaded.state_dict().items())
     rows = metrics["split_s"]
     for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
         assert np.isfinite(rows[name]["pqr_mse"]) and rows[name]["duration_s"] > 0, name
@@ -307,7 +314,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     controller, card = load_policy(directory, reference, project.evaluate.sample_dt_s)
     assert card["base"]["path"] == str(out / "tl" / "split_s")
     again = evaluate_points(make_aircraft("updated_target", project.fleet), controller, reference, SPLIT_S,
-                            project.evaluate, [(750.0, 15000.0)])[0]  # what `pilot eval --policy DIR` flies
+                            project.evaluate, [PAPER_TRIM])[0]  # what `pilot eval --policy DIR` flies
     assert again.metrics["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-9)
     td3 = residual.load_td3(directory, models_root=tmp_path / "models")  # the SB3 zip, hash-checked
     obs = np.zeros((1, env.N_OBSERVATIONS), dtype=np.float32)
@@ -342,7 +349,7 @@ from pilotcore.stages.project import load_params
 from pilotcore.learn import residual, vecenv
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.policy import load_model
-from pilotcore.maneuvers.reference import load_reference
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference
 
 params, base_dir, reference_file, checkpoint, out = sys.argv[1:6]
 project = load_params(Path(params))
@@ -352,7 +359,7 @@ base = TorchPolicy(load_model(Path(base_dir))[0])
 reference = load_reference(Path(reference_file))
 updated = project.fleet
 make_env = lambda n, seed, sync: vecenv.ManeuverTrackingVecEnv(  # noqa: E731
-    lambda: make_aircraft("updated_target", updated), reference, [(750.0, 15000.0)], base, config.env, n, seed, sync)
+    lambda: make_aircraft("updated_target", updated), reference, [PAPER_TRIM], base, config.env, n, seed, sync)
 model, curves, _ = residual.train(make_env, config, "kill-test", Path(checkpoint) if checkpoint != "-" else None,
                                   key="test", checkpoint_every_s=0.0)
 torch.save(model.policy.state_dict(), out)
@@ -415,7 +422,7 @@ def test_the_default_ndi_misses_the_chandelle_on_the_heavier_target_and_doubled_
             "kp_p_rps", "kp_q_rps", "kp_r_rps", "ki_p", "ki_q", "ki_r")})
         runs[scale] = fly_point(JSBSimAircraft(HEAVIER),
                                 SourceModelNDI(ndi, source_params(project)), reference, CHANDELLE,
-                                project.evaluate, (750.0, 15000.0))
+                                project.evaluate, PAPER_TRIM)
     assert not runs[1.0].completed and runs[2.0].completed, {s: r.completion_reasons for s, r in runs.items()}
     assert runs[2.0].metrics["pqr_mse"] < 0.5 * runs[1.0].metrics["pqr_mse"] < 5e-4
 
@@ -442,10 +449,10 @@ from pathlib import Path
 import pilotcore
 import gymnasium as gym
 from stable_baselines3 import TD3
-from pilotcore.learn.residual import _write_td3_zip
+from pilotcore.learn.residual import td3_zip_bytes
 model = TD3("MlpPolicy", gym.make("Pendulum-v1"), seed=0, learning_starts=10, policy_kwargs={"net_arch": [8]})
 model.learn(40)
-_write_td3_zip(model, Path(sys.argv[1]))
+Path(sys.argv[1]).write_bytes(td3_zip_bytes(model))
 """
 
 

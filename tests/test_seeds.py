@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -14,7 +15,17 @@ from typer.testing import CliRunner
 from flows.cli import app
 from flows.experiments import experiment_refs, run_seeds, seed_metrics
 from pilotcore.errors import PilotcoreError
-from pilotcore.stages.seeds import aggregate, claims_table, seeds_markdown
+from pilotcore.stages.seeds import (
+    aggregate,
+    claims_table,
+    payload,
+    report_markdown,
+    rounding_table,
+    runs_from_json,
+    seeds_markdown,
+    seeds_markdown_from_json,
+    write_report,
+)
 
 STAGE = """import json, sys, yaml
 p = yaml.safe_load(open("params.yaml"))
@@ -92,3 +103,63 @@ def test_pilot_seeds_refuses_bad_options_in_one_line(tmp_path: Path, monkeypatch
         result = CliRunner().invoke(app, ["seeds", *args])
         assert result.exit_code == 2 and expected in result.stderr and "Traceback" not in result.output
     assert not any(tmp_path.iterdir())  # nothing run, nothing written
+
+
+def _record(seed: int, scale: float) -> dict[str, Any]:
+    """An evaluation record as the stages write it, with keys the seeds' tables do not read."""
+    margins = {"heading_deg": 4.0 - seed, "exit_bank_deg": 2.0 * seed - 1.0, "alpha_deg": 9.0}
+    return {"pqr_mse": scale * (1 + seed), "completed": seed != 1, "completion_rate": 1.0 - 0.25 * seed,
+            "off_grid_completion_rate": 0.5 + 0.1 * seed, "perturbed_completion_rate": 0.75, "margins": margins,
+            "grid": {"margin_min": margins, "pqr_mse_median": 0.1}, "off_grid": {"margin_min": {}},
+            "recording": f"recordings/seed-{seed}.rrd", "iteration": 3}
+
+
+def _runs(seeds: list[int]) -> dict[int, dict[str, Any]]:
+    out: dict[int, dict[str, Any]] = {}
+    for seed in seeds:
+        maneuvers = ("split_s", "chandelle")
+        out[seed] = {
+            "bc": {m: {"bc": _record(seed, 0.1)} for m in maneuvers},
+            "cdagger": {m: {"it1": _record(seed, 0.01), "final": _record(seed, 0.001)} for m in maneuvers},
+            "dagger": {m: {"final": _record(seed, 0.002)} for m in maneuvers},
+            "tl": {m: {n: _record(seed, 0.003) for n in ("zero_shot", "scratch", "tl")} for m in maneuvers},
+            "adapt": {m: {**{n: _record(seed, 0.004) for n in ("tl_nominal_target", "tl", "tl_td3", "td3_scratch")},
+                          "tl_td3_vs_tl_nominal": 0.8 + 0.2 * seed, "change_sweep": {"x0.5": {}}} for m in maneuvers},
+        }
+    return out
+
+
+@pytest.mark.unit
+def test_seeds_json_alone_regenerates_the_page_and_the_readme_block(tmp_path: Path) -> None:
+    runs, other = _runs([2, 0, 1]), _runs([2])
+    machine = {"cpu": "AMD EPYC", "cores": 2, "mode": "portable", "env": {}}
+    ran = [{"seed": 2, "experiment": "seed-2", "ran": True, "wall_s": 600.0}]
+    data = json.loads(json.dumps(payload([2, 0, 1], "ab" * 20, runs, ran, date="2026-12-22", machine=machine,
+                                         kernels="native", other=other)))
+    assert data["per_seed"]["0"]["cdagger/split_s/final/margins.heading_deg"] == 4.0
+    assert "cdagger/split_s/it1/pqr_mse" not in data["per_seed"]["0"]  # only what the tables read
+    assert data["machine"] == {"cpu": "AMD EPYC", "cores": 2, "mode": "portable"}
+    assert seeds_markdown_from_json(data) == seeds_markdown(runs)
+    assert seeds_markdown_from_json(data, claims_only=True) == seeds_markdown(runs, claims_only=True)
+    assert aggregate(runs_from_json(data)) == aggregate(runs) == data["aggregate"]
+    table = rounding_table(runs, other, "native")
+    page = report_markdown(data)
+    assert page.startswith("# Results over seeds (2026-12-22)\n\n`pilot seeds --seeds 2,0,1 --kernels native` "
+                           "(`make seeds`): the experiments `seed-<n>` of commit ababababab, on AMD EPYC, 2 cores, "
+                           "portable kernels; runs this time: seed-2 10.0 min. The portable kernels")
+    assert page.endswith("\n".join(["", "Seed 2 again on native kernels (every stage re-run; what a change of CPU "
+                                    "moves, beside what a change of seed moves):", "", *table, ""]))
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n\n<!-- seeds:start -->\nold\n<!-- seeds:end -->\nafter\n")
+    write_report(data, tmp_path / "seeds.md", readme)
+    assert (tmp_path / "seeds.md").read_text() == page
+    assert json.loads((tmp_path / "seeds.json").read_text()) == data
+    assert readme.read_text() == ("# x\n\n<!-- seeds:start -->\n" + seeds_markdown(runs, True)
+                                  + "\n<!-- seeds:end -->\nafter\n")
+    bare = tmp_path / "bare.md"
+    bare.write_text("no block\n")
+    with pytest.raises(PilotcoreError, match="no '<!-- seeds:start -->'"):
+        write_report(data, tmp_path / "other" / "seeds.md", bare)
+    assert not (tmp_path / "other").exists()  # refused before anything was written
+    with pytest.raises(PilotcoreError, match="no 'per_seed'"):
+        runs_from_json({"seeds": [0], "aggregate": {}})

@@ -115,8 +115,11 @@ def test_stage_end_to_end_on_jsbsim(repo_root: Path, demo: np.ndarray, tmp_path:
                      Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples))
     train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
     save_model(_model(train, seed=1), tmp_path / "source" / "split_s", {"stage": "cdagger", "maneuver": "split_s"})
-    metrics = tl_stage.run_stage(project, tmp_path / "source", repo_root / "datasets" / "demos", refs,
-                                 tmp_path / "models", tmp_path / "tl.json", tmp_path / "tl.rrd", tmp_path / "reports")
+    result = tl_stage.run(project, tl_stage.TLInputs(tmp_path / "source", repo_root / "datasets" / "demos", refs))
+    assert not (tmp_path / "models").exists()  # run computes; only write writes
+    metrics = tl_stage.write(project, result, tl_stage.TLOutputs(tmp_path / "models", tmp_path / "tl.json",
+                                                                 tmp_path / "tl.rrd", tmp_path / "reports"))
+    assert metrics == result.metrics(tmp_path / "tl.rrd")
     rows = metrics["split_s"]
     for name in ("zero_shot", "scratch", "tl"):
         assert np.isfinite(rows[name]["pqr_mse"]), name

@@ -67,10 +67,15 @@ class Probe:
     down, then back to trim, recorded for ``seconds`` at ``(vt_fps, h_ft)``."""
 
     vt_fps: float = 750.0
+    """Airspeed of the trim every doublet starts from, ft/s."""
     h_ft: float = 15000.0
+    """Altitude of that trim, ft."""
     amplitude: float = 0.05
+    """Size of the doublet, in normalised command (added, then subtracted, on one surface at a time)."""
     pulse_s: float = 0.5
+    """Length of each half of the doublet, s."""
     seconds: float = 3.0
+    """Length of the record, from the start of the doublet, s."""
 
 
 def rate_responses(params: TargetParams, probe: Probe) -> FloatArray:

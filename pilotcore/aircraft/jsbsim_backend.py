@@ -74,22 +74,28 @@ class TargetParams:
     fbw_override: bool = True
     """f16 only: route stick to surfaces (surface commands like the source's) instead of the FBW laws."""
     empty_weight_lbf: float = 0.0
-    """0 keeps the model's own; otherwise the new ``mass_balance/emptywt``."""
+    """0 keeps the model's own; otherwise the new ``mass_balance/emptywt``, lbf."""
     ixx_slugft2: float = 0.0
+    """Roll inertia of the empty aircraft, ``mass_balance/ixx``, slug·ft² (0 keeps the model's)."""
     iyy_slugft2: float = 0.0
+    """Pitch inertia of the empty aircraft, ``mass_balance/iyy``, slug·ft² (0 keeps the model's)."""
     izz_slugft2: float = 0.0
+    """Yaw inertia of the empty aircraft, ``mass_balance/izz``, slug·ft² (0 keeps the model's)."""
     ixz_slugft2: float = 0.0
-    """Inertias of the empty aircraft as in the model's XML (0 keeps the model's; ixz keeps its sign)."""
+    """Product of inertia of the empty aircraft, ``mass_balance/ixz``, slug·ft², in the sign convention of the
+    model's XML (0 keeps the model's)."""
     cg_aft_in: float = 0.0
-    """The empty aircraft's CG moved aft by this many inches (negative: forward) from the model's."""
+    """The empty aircraft's CG moved aft by this many inches (in; negative: forward) from the model's."""
     elevator_authority: float = 1.0
-    aileron_authority: float = 1.0
-    rudder_authority: float = 1.0
-    """Fraction of the model's surface deflection per unit normalised command (1 keeps the model's): the
+    """Fraction of the model's elevator deflection per unit normalised command (1 keeps the model's): the
     model is commanded ``authority x command``, so both the gain and the travel shrink."""
+    aileron_authority: float = 1.0
+    """Fraction of the model's aileron deflection per unit normalised command (1 keeps the model's)."""
+    rudder_authority: float = 1.0
+    """Fraction of the model's rudder deflection per unit normalised command (1 keeps the model's)."""
     actuator_lag_s: float = 0.0
     """Time constant of a first-order lag on the three surface commands, in series with the model's own
-    actuators (0: none)."""
+    actuators, s (0: none)."""
 
     def validate(self, where: str) -> None:
         for name in ("empty_weight_lbf", "ixx_slugft2", "iyy_slugft2", "izz_slugft2", "actuator_lag_s"):

@@ -59,31 +59,48 @@ class AircraftParams:
     name: str = "f16"
     """Free-text label; not part of the physics but part of the hash."""
     weight_lbf: float = 20490.446
-    """Gross weight; the book's mass is 636.94 slug at g = 32.17 ft/s^2."""
+    """Gross weight, lbf; the book's mass is 636.94 slug at g = 32.17 ft/s^2."""
     g_fps2: float = G0_FPS2
+    """Gravitational acceleration, ft/s^2 (weight / g is the mass)."""
     jx_slugft2: float = 9496.0
+    """Roll moment of inertia Jx about the body x axis, slug·ft²."""
     jy_slugft2: float = 55814.0
+    """Pitch moment of inertia Jy about the body y axis, slug·ft²."""
     jz_slugft2: float = 63100.0
+    """Yaw moment of inertia Jz about the body z axis, slug·ft²."""
     jxz_slugft2: float = 982.0
+    """Product of inertia Jxz, slug·ft² (Jx Jz must exceed Jxz²)."""
     wing_area_ft2: float = 300.0
+    """Wing reference area S, ft²."""
     span_ft: float = 30.0
+    """Wing span b (reference length of the roll and yaw moments), ft."""
     cbar_ft: float = 11.32
+    """Mean aerodynamic chord c-bar (reference length of the pitch moment), ft."""
     xcg_ref_cbar: float = 0.35
-    """Reference CG of the aerodynamic data, fraction of the mean chord."""
+    """Reference CG of the aerodynamic data, fraction of the mean chord (cbar)."""
     xcg_cbar: float = 0.35
-    """Actual CG position, fraction of the mean chord (the book's trims use 0.30 to 0.40)."""
+    """Actual CG position, fraction of the mean chord (cbar; the book's trims use 0.30 to 0.40)."""
     engine_momentum_slugft2ps: float = 160.0
-    """Engine angular momentum HX along the body x axis (gyroscopic term)."""
+    """Engine angular momentum HX along the body x axis (gyroscopic term), slug·ft²/s."""
     thrust_scale: float = 1.0
     """Multiplies the thrust tables (an engine-sizing design parameter)."""
     actuator_bandwidth_rps: float = 20.2
+    """Bandwidth of the first-order surface actuators (the book's 20.2 rad/s lag), rad/s."""
     elevator_limit_deg: float = 25.0
+    """Elevator travel, ± deg; a normalised command of 1 asks for this much."""
     aileron_limit_deg: float = 21.5
+    """Aileron travel, ± deg; a normalised command of 1 asks for this much."""
     rudder_limit_deg: float = 30.0
+    """Rudder travel, ± deg; a normalised command of 1 asks for this much."""
     elevator_rate_limit_dps: float = 60.0
+    """Elevator actuator rate limit, deg/s."""
     aileron_rate_limit_dps: float = 80.0
+    """Aileron actuator rate limit, deg/s."""
     rudder_rate_limit_dps: float = 120.0
+    """Rudder actuator rate limit, deg/s."""
     _vector: Any = field(default=None, init=False, repr=False, compare=False, hash=False)
+    """The numeric fields in :class:`ParamIndex` order, read-only, filled once by ``__post_init__`` (what
+    :meth:`as_vector` returns)."""
 
     def __post_init__(self) -> None:
         vector = np.array([getattr(self, p.name.lower()) for p in ParamIndex], dtype=np.float64)

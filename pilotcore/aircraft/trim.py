@@ -48,9 +48,14 @@ class TrimResult:
     """N trims. ``states`` are full 16-column states; ``controls`` throttle and surfaces (deg)."""
 
     states: FloatArray
+    """(N, 16) trimmed states in :class:`StateIndex` order."""
     controls: FloatArray
+    """(N, 4) trim controls in :class:`ControlIndex` order: throttle (0 to 1), then the surfaces in deg."""
     converged: npt.NDArray[np.bool_]
+    """(N,) True where the point has a valid trim (its reason is empty): within :data:`TRIM_TOLERANCE`, inside the
+    aerodynamic and engine tables, throttle in [0, 1] and every surface inside its travel."""
     residual: FloatArray
+    """(N,) root-sum-square of the six trimmed derivatives (ft/s^2 and rad/s^2) at the solution."""
     reasons: tuple[str, ...]
     """Empty string where converged, otherwise why the point cannot be trimmed."""
     params: FloatArray
@@ -127,11 +132,17 @@ def _tgear(throttle: FloatArray) -> FloatArray:
 @dataclass(frozen=True)
 class _Condition:
     vt: FloatArray
+    """(N,) true airspeed to trim at, ft/s."""
     h: FloatArray
+    """(N,) altitude, ft."""
     turn_rate: FloatArray
+    """(N,) heading rate of a coordinated turn, rad/s (0: wings level)."""
     pull_up_rate: FloatArray
+    """(N,) pitch rate of a wings-level pull-up, rad/s (used where the turn rate is 0)."""
     gamma: FloatArray
+    """(N,) flight-path angle, rad (0: level)."""
     g: float
+    """Gravitational acceleration of the aircraft's parameters, ft/s^2."""
 
     def subset(self, idx: npt.NDArray[np.intp]) -> _Condition:
         return _Condition(self.vt[idx], self.h[idx], self.turn_rate[idx], self.pull_up_rate[idx],

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from pilotcore import kernels
+from pilotcore.data.schema import ReferenceIndex
 from pilotcore.evaluate.coverage import off_grid_points
 from pilotcore.learn import cores
 from pilotcore.learn.bc import TorchPolicy, Windows, fit
@@ -56,9 +57,10 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     torch.set_num_threads(1)
     torch.manual_seed(0)
     reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver.id))
-    duration = float(reference[-1, 0] - reference[0, 0])
-    short = reference[reference[:, 0] - reference[0, 0] <= flight_s]
-    scale = duration / float(short[-1, 0] - short[0, 0])
+    t = ReferenceIndex.T_S
+    duration = float(reference[-1, t] - reference[0, t])
+    short = reference[reference[:, t] - reference[0, t] <= flight_s]
+    scale = duration / float(short[-1, t] - short[0, t])
     arch = project.bc.architecture
     model = CompositeLSTMPolicy(arch, np.zeros(N_FEATURES), np.ones(N_FEATURES))
     settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
@@ -69,7 +71,7 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     rows: dict[str, Any] = {"maneuver": maneuver.id, "duration_s": duration, "flown_s": duration / scale,
                             "aircraft": {"gain_search": len(grid) * len(gains), "evaluation": len(evaluation),
                                          "perturbed": len(perturbed)}}
-    warm = reference[reference[:, 0] - reference[0, 0] <= 0.2]
+    warm = reference[reference[:, t] - reference[0, t] <= 0.2]
     policies = {"float32": TorchPolicy, "bfloat16": Bfloat16Policy}
     if not kernels.bfloat16_allowed():  # oneDNN's bfloat16 LSTM: native kernels only
         del policies["bfloat16"]

@@ -23,6 +23,7 @@ from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.source import SourceAircraft, normalise_controls
 from pilotcore.aircraft.trim import TrimResult, trim
 from pilotcore.errors import ConfigError
+from pilotcore.maneuvers.reference import PAPER_TRIM
 
 JSBSIM_STATE_PROPERTIES = (
     "velocities/vt-fps",
@@ -74,7 +75,7 @@ def bench_source(
     params: AircraftParams, batch_sizes: Sequence[int], min_seconds: float, dt_s: float = 0.01
 ) -> list[dict[str, Any]]:
     """Aircraft-steps per second of the source model for each batch size (with peak RSS so far)."""
-    base = trim(params, 750.0, 15000.0)
+    base = trim(params, *PAPER_TRIM)
     base.require_all()
     rows = []
     for n in sorted(batch_sizes):
@@ -112,7 +113,7 @@ def new_jsbsim(model: str, vt_fps: float, h_ft: float) -> Any:
 
 def bench_jsbsim(model: str, min_seconds: float) -> dict[str, Any]:
     """Steps per second of one JSBSim instance with backend-style I/O per step."""
-    fdm = new_jsbsim(model, 750.0, 15000.0)
+    fdm = new_jsbsim(model, *PAPER_TRIM)
     pm = fdm.get_property_manager()
     reads = [pm.get_node(p) for p in JSBSIM_STATE_PROPERTIES]
     writes = [pm.get_node(p) for p in JSBSIM_COMMAND_PROPERTIES]
@@ -136,7 +137,7 @@ def bench_jsbsim_interface(model: str, batch_sizes: Sequence[int], min_seconds: 
     rows = []
     for n in batch_sizes:
         aircraft = JSBSimAircraft(TargetParams(model=model))
-        aircraft.reset_to(np.full(n, 750.0), np.full(n, 15000.0))
+        aircraft.reset_to(np.full(n, PAPER_TRIM[0]), np.full(n, PAPER_TRIM[1]))
         commands = aircraft.trim_commands
 
         def run_steps(k: int, aircraft: Any = aircraft, commands: np.ndarray = commands) -> None:
@@ -197,8 +198,9 @@ class BenchConfig:
     """``pilot bench sim`` settings."""
 
     batch_sizes: tuple[int, ...] = (1, 64, 1024, 4096, 16384)
+    """Numbers of source aircraft stepped together, one measurement each."""
     min_seconds: float = 1.0
-    """Measure each size for at least this long (best of three repeats)."""
+    """Measure each size for at least this many seconds (best of three repeats)."""
 
     def validate(self, where: str) -> None:
         for i, n in enumerate(self.batch_sizes):

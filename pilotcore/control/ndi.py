@@ -41,13 +41,19 @@ class NDIConfig:
     """``params.yaml: ndi``: gains per axis (p, q, r)."""
 
     kp_p_rps: float = 8.0
+    """Proportional gain K_p on the roll-rate error: rad/s² of commanded acceleration per rad/s, i.e. 1/s."""
     kp_q_rps: float = 8.0
+    """Proportional gain K_p on the pitch-rate error, 1/s (rad/s² per rad/s)."""
     kp_r_rps: float = 6.0
+    """Proportional gain K_p on the yaw-rate error, 1/s (rad/s² per rad/s)."""
     ki_p: float = 10.0
+    """Integral gain K_i on the integrated roll-rate error: rad/s² per rad, i.e. 1/s²."""
     ki_q: float = 10.0
+    """Integral gain K_i on the integrated pitch-rate error, 1/s² (rad/s² per rad)."""
     ki_r: float = 6.0
+    """Integral gain K_i on the integrated yaw-rate error, 1/s² (rad/s² per rad)."""
     fd_step_deg: float = 0.25
-    """Central-difference step on each surface for G."""
+    """Central-difference step on each surface for G, deg."""
 
 
 class NDIController:

@@ -27,6 +27,7 @@ from pilotcore.aircraft.envelope import departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.maneuvers import Assessment, Maneuver, Phase, assess, wrap_deg
+from pilotcore.maneuvers.reference import PAPER_TRIM
 from pilotcore.units import DEG_PER_RAD, G0_FPS2, RAD_PER_DEG
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,29 +38,43 @@ class PilotConfig:
     """The pilot model's parameters (``params.yaml: demos.pilot``)."""
 
     reaction_delay_s: float = 0.15
+    """Reaction time: the pilot acts on the observation this old, s."""
     neuromuscular_lag_s: float = 0.08
+    """Time constant of the hand, a first-order lag between the wanted and the actual stick and rudder, s."""
     tremor_std: float = 0.004
     """Standard deviation of the stick tremor, normalised stick units."""
     tremor_correlation_s: float = 0.15
+    """Correlation time of the tremor (a first-order autoregressive noise on the three surfaces), s."""
     roll_gain_rps_per_rad: float = 2.0
+    """Roll rate wanted per radian of bank error in a bank phase, rad/s per rad."""
     max_roll_rate_rps: float = 2.0
+    """Largest roll rate the pilot asks for, rad/s."""
     pitch_attitude_gain: float = 1.0
+    """Pitch-attitude rate wanted per radian of pitch error when holding the pitch or levelling off, 1/s."""
     nz_gain: float = 1.0
+    """In a load-factor phase, the extra load factor asked for per g of load-factor error."""
     stick_roll: float = 0.15
     """Aileron (normalised) per rad/s of roll-rate error at the reference dynamic pressure."""
     stick_pitch: float = 0.3
+    """Elevator (normalised) per rad/s of pitch-rate error at the reference dynamic pressure."""
     stick_pitch_integral: float = 0.1
+    """Elevator (normalised) per rad of integrated pitch-rate error (the integral is kept within 0.5 rad)."""
     stick_yaw: float = 0.6
+    """Rudder (normalised) per rad/s of yaw-rate error at the reference dynamic pressure."""
     stick_sideslip: float = 2.0
+    """Rudder (normalised) per rad of sideslip, which the pilot flies out."""
     reference_qbar_psf: float = 370.0
-    """Dynamic pressure the stick gains are set for (750 ft/s at 15,000 ft); scaled by qbar_ref / qbar."""
+    """Dynamic pressure the stick gains are set for (750 ft/s at 15,000 ft), lbf/ft²; the gains are scaled by
+    qbar_ref / qbar (kept within 0.3 to 4)."""
     throttle_rate_per_s: float = 0.8
+    """Fastest throttle movement, fraction of full throttle per s."""
     hold_bank_below_pitch_deg: float = 85.0
     """Through a pull (a phase without a bank target) on an aircraft slow in pitch, the pilot holds the wings
     where the last phase put them, or the other way up once the nose has passed the vertical, while |theta| is
-    below this (near the vertical the bank angle loses its meaning)."""
+    below this many deg (near the vertical the bank angle loses its meaning)."""
     hold_roll_gain_rps_per_rad: float = 6.0
-    """Roll rate wanted per radian of bank error while holding the wings (a precise task: tighter than a roll-in)."""
+    """Roll rate wanted per radian of bank error while holding the wings, rad/s per rad (a precise task: tighter
+    than a roll-in)."""
     sluggish_ratio: float = 1.25
     """An axis whose response per unit stick is below the reference's divided by this gets more stick in
     proportion; a slow pitch response also makes the pilot hold the wings and steer the track through a pull."""
@@ -73,21 +88,34 @@ class PilotConfig:
     and the pull technique from it; off: the gains above as they are (tuned on JSBSim's F-16)."""
     reference_airframe: tuple[float, float, float, float] = (2.93, 3.42, 0.06, 0.403)
     """What :func:`familiarise` measures on the aircraft the gains were tuned on (JSBSim's F-16 with its FBW
-    overridden, at 750 ft/s and 15,000 ft): roll, pitch and yaw rate per unit stick (rad/s) and the trim throttle."""
+    overridden, at :data:`~pilotcore.maneuvers.reference.PAPER_TRIM`, 750 ft/s and 15,000 ft): roll, pitch and
+    yaw rate per unit stick (rad/s) and the trim throttle."""
 
 
 @dataclass
 class _Memory:
+    """What the pilot carries from one control period to the next."""
+
     phase: int = 0
+    """Index of the phase being flown in the maneuver's ``phases``."""
     phase_start_s: float = 0.0
+    """Time the pilot saw the phase begin, s."""
     psi0: float = 0.0
+    """Heading at the start of the maneuver, rad; heading changes are measured from it."""
     theta_hold: float = 0.0
+    """Pitch attitude at the entry of the phase, rad: what a ``hold_pitch`` phase holds."""
     bank_hold: float = 0.0
+    """Bank angle the last bank phase aimed for, deg: the wings held through a pull."""
     level_since_s: float | None = None
+    """Since when the aircraft has been wings level and in level flight, s (None: it is not)."""
     integral_q: float = 0.0
+    """Integrated pitch-rate error, rad (kept within 0.5 rad)."""
     stick: FloatArray = field(default_factory=lambda: np.zeros(4))
+    """Where the hand is: throttle, elevator, aileron, rudder, normalised."""
     tremor: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """The tremor now on the elevator, aileron and rudder, normalised."""
     log: list[tuple[float, str]] = field(default_factory=list)
+    """(time s, phase name) of every phase entered, in order."""
 
 
 def _qbar_psf(vt_fps: float, h_ft: float) -> float:
@@ -100,16 +128,17 @@ class Airframe:
     """What a pilot learns of an aircraft at a trim by flying it for a few seconds before the maneuver."""
 
     roll_rps_per_stick: float
+    """Roll rate over the last 0.3 s of a one-second step of the aileron, per unit of stick, rad/s."""
     pitch_rps_per_stick: float
+    """Pitch rate over the last 0.3 s of a one-second step of the elevator, per unit of stick, rad/s."""
     yaw_rps_per_stick: float
-    """Body rate one second after a small step of the stick (aileron, elevator, rudder), per unit of stick."""
+    """Yaw rate over the last 0.3 s of a one-second step of the rudder, per unit of stick, rad/s."""
     trim_throttle: float
+    """Throttle (0 to 1) the aircraft trims at."""
     qbar_psf: float
-    """Dynamic pressure at the trim the responses were measured at."""
+    """Dynamic pressure at the trim the responses were measured at, lbf/ft²."""
 
 
-REFERENCE_TRIM = (750.0, 15000.0)
-"""Where :attr:`PilotConfig.reference_airframe` was measured (ft/s, ft)."""
 PROBE_STICK = 0.05
 PROBE_S = 1.0
 
@@ -154,7 +183,7 @@ def stick_gains(config: PilotConfig, airframe: Airframe | None) -> tuple[FloatAr
     F-16s are flown exactly as without adaptation."""
     if airframe is None:
         return np.ones(3), False
-    reference = np.asarray(config.reference_airframe[:3]) * airframe.qbar_psf / _qbar_psf(*REFERENCE_TRIM)
+    reference = np.asarray(config.reference_airframe[:3]) * airframe.qbar_psf / _qbar_psf(*PAPER_TRIM)
     measured = np.array([airframe.roll_rps_per_stick, airframe.pitch_rps_per_stick, airframe.yaw_rps_per_stick])
     ratio = reference / np.maximum(measured, 1e-3)
     boosted = np.minimum(ratio * config.overdrive, 8.0)
@@ -296,8 +325,11 @@ class Flight:
     table: FloatArray
     """(K, 18) observations with the commands applied from each row to the next."""
     assessment: Assessment
+    """The maneuver's completion criterion applied to ``table``."""
     phases: tuple[tuple[float, str], ...]
+    """(time s, phase name) of every phase the pilot entered, in order."""
     departed: str
+    """Why the aircraft left controlled flight (:func:`departure_reason`); empty when it did not."""
 
 
 def fly(aircraft: Aircraft, maneuver: Maneuver, vt_fps: float, h_ft: float, config: PilotConfig, seed: int,

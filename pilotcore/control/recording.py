@@ -56,16 +56,21 @@ class DemosConfig:
     """The demonstration set flown by the synthetic pilot on the target (``datasets/demos``)."""
 
     aircraft: str = "target"
+    """The aircraft the demonstrations are flown on, by name (:func:`pilotcore.aircraft.factory.make_aircraft`)."""
     folder: str = "datasets/demos"
     """Where the set lives (inside the DVC-tracked ``datasets/``); a profile with another target points here."""
     maneuvers: tuple[str, ...] = ("split_s", "chandelle")
+    """Ids of the maneuvers flown from every trim (keys of :data:`pilotcore.maneuvers.MANEUVERS`)."""
     vt_fps: tuple[float, ...] = (750.0, 650.0, 700.0)
-    """Trim airspeeds of the demos, paired one to one with ``h_ft``; the first pair is the transfer demo."""
+    """Trim airspeeds of the demos, ft/s, paired one to one with ``h_ft``; the first pair is the transfer demo."""
     h_ft: tuple[float, ...] = (15000.0, 14000.0, 16000.0)
+    """Trim altitudes of the demos, ft, paired one to one with ``vt_fps``."""
     seed: int = 2026
+    """Seeds the synthetic pilot's tremor: maneuver i at trim j is flown with ``seed + 100 i + j``."""
     sample_dt_s: float = 0.05
-    """Sample (and pilot control) period of a demonstration."""
+    """Sample (and pilot control) period of a demonstration, s."""
     min_samples: int = 100
+    """Fewest samples a demonstration must have to validate."""
     pilot: PilotConfig = field(default_factory=PilotConfig)
     """The synthetic pilot (``demos.pilot``)."""
 

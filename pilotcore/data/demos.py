@@ -36,14 +36,21 @@ class Limits:
     """Physical ranges a demonstration must respect (surface limits of the aircraft it was flown on)."""
 
     sample_dt_s: float = 0.05
+    """The sample period every time step must have, s."""
     sample_dt_tolerance: float = 0.02
     """Relative tolerance on every time step."""
     min_samples: int = 100
+    """Fewest samples a demonstration may have."""
     elevator_limit_deg: float = 25.0
+    """Largest |elevator_deg| (the surface's travel), deg."""
     aileron_limit_deg: float = 21.5
+    """Largest |aileron_deg|, deg."""
     rudder_limit_deg: float = 30.0
+    """Largest |rudder_deg|, deg."""
     max_rate_rps: float = 10.0
+    """Largest |p_rps|, |q_rps| and |r_rps|, rad/s."""
     max_airspeed_fps: float = 3000.0
+    """Largest vt_fps (and it must be at least 0), ft/s."""
 
 
 def demo_table(observations: FloatArray, rollout_id: str) -> pa.Table:

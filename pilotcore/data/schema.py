@@ -1,7 +1,9 @@
 """The demonstration / rollout table (a contract of the product): the paper's 18 columns, float64.
 
 One row per sample: time, the 12 flight states, the normal load factor and the four controls. Rollouts
-add ``rollout_id`` and, where they apply, the reference rates and the switching parameter lambda.
+add ``rollout_id`` and, where they apply, the reference rates and the switching parameter lambda
+(:class:`RolloutIndex`). A maneuver's reference, what a rollout flies along, has a layout of its own
+(:class:`ReferenceIndex`).
 """
 
 from __future__ import annotations
@@ -36,9 +38,61 @@ class ObsIndex(IntEnum):
 
 OBSERVATION_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in ObsIndex)
 N_OBSERVATION_COLUMNS = len(OBSERVATION_COLUMNS)
+OBSERVATION_COMMANDS = slice(int(ObsIndex.THROTTLE), int(ObsIndex.RUDDER_DEG) + 1)
+"""The four control columns of an observation row: throttle, then elevator, aileron and rudder in deg."""
 CONTROL_INPUT_COLUMNS: tuple[str, ...] = ("t_s", "throttle", "elevator_deg", "aileron_deg", "rudder_deg")
 """Columns of an open-loop control time series (``pilot sim --inputs``)."""
-REFERENCE_COLUMNS: tuple[str, ...] = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda")
+
+
+class RolloutIndex(IntEnum):
+    """Column of a rollout array after its 18 observation columns (:class:`ObsIndex`): the reference rates the
+    aircraft was flown along and lambda (1 where the learner flew, 0 where the expert did); a C-DAgger table
+    carries the expert's labels (its commands in the control columns' units) after those."""
+
+    P_REF_RPS = N_OBSERVATION_COLUMNS
+    Q_REF_RPS = N_OBSERVATION_COLUMNS + 1
+    R_REF_RPS = N_OBSERVATION_COLUMNS + 2
+    LAMBDA = N_OBSERVATION_COLUMNS + 3
+    LABEL_THROTTLE = N_OBSERVATION_COLUMNS + 4
+    LABEL_ELEVATOR_DEG = N_OBSERVATION_COLUMNS + 5
+    LABEL_AILERON_DEG = N_OBSERVATION_COLUMNS + 6
+    LABEL_RUDDER_DEG = N_OBSERVATION_COLUMNS + 7
+
+
+REFERENCE_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in RolloutIndex if c <= RolloutIndex.LAMBDA)
+"""The columns a rollout adds to the observation columns: ``p_ref_rps, q_ref_rps, r_ref_rps, lambda``."""
+LABEL_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in RolloutIndex if c > RolloutIndex.LAMBDA)
+"""The expert's labels a C-DAgger table adds after :data:`REFERENCE_COLUMNS`."""
+N_ROLLOUT_COLUMNS = int(RolloutIndex.LAMBDA) + 1
+"""Width of a rollout array: the observation columns and :data:`REFERENCE_COLUMNS`."""
+N_LABELLED_COLUMNS = int(RolloutIndex.LABEL_RUDDER_DEG) + 1
+"""Width of a C-DAgger table: a rollout's columns and :data:`LABEL_COLUMNS`."""
+ROLLOUT_REFERENCE_RATES = slice(int(RolloutIndex.P_REF_RPS), int(RolloutIndex.R_REF_RPS) + 1)
+"""The P, Q, R reference columns of a rollout row, rad/s."""
+ROLLOUT_LABELS = slice(int(RolloutIndex.LABEL_THROTTLE), int(RolloutIndex.LABEL_RUDDER_DEG) + 1)
+"""The four label columns of a C-DAgger row, in the order of :data:`OBSERVATION_COMMANDS`."""
+
+
+class ReferenceIndex(IntEnum):
+    """Column of a reference array (:mod:`pilotcore.maneuvers.reference`): on the control grid, the P, Q, R and
+    throttle a demonstration asks the expert to track, then the derivatives of the rates (its feed-forward)."""
+
+    T_S = 0
+    P_REF_RPS = 1
+    Q_REF_RPS = 2
+    R_REF_RPS = 3
+    THROTTLE_REF = 4
+    P_DOT_REF_RPS2 = 5
+    Q_DOT_REF_RPS2 = 6
+    R_DOT_REF_RPS2 = 7
+
+
+REFERENCE_TABLE_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in ReferenceIndex)
+"""The columns of a reference file, in :class:`ReferenceIndex` order."""
+REFERENCE_RATES = slice(int(ReferenceIndex.P_REF_RPS), int(ReferenceIndex.R_REF_RPS) + 1)
+"""The P, Q, R reference columns of a reference row, rad/s."""
+REFERENCE_RATE_DERIVATIVES = slice(int(ReferenceIndex.P_DOT_REF_RPS2), int(ReferenceIndex.R_DOT_REF_RPS2) + 1)
+"""The P_dot, Q_dot, R_dot reference columns of a reference row, rad/s^2."""
 
 UNITS: dict[str, str] = {
     "t_s": "s",

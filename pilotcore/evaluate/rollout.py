@@ -17,11 +17,21 @@ import numpy.typing as npt
 from pilotcore.aircraft.envelope import departed, departure_reason
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.control.ndi import NDIController
-from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.data.schema import (
+    N_OBSERVATION_COLUMNS,
+    N_ROLLOUT_COLUMNS,
+    REFERENCE_COLUMNS,
+    REFERENCE_RATE_DERIVATIVES,
+    REFERENCE_RATES,
+    ROLLOUT_REFERENCE_RATES,
+    ObsIndex,
+    ReferenceIndex,
+)
 from pilotcore.maneuvers import MARGINS, Assessment, Maneuver, assess, margins
 
 FloatArray = npt.NDArray[np.float64]
-ROLLOUT_EXTRA_COLUMNS = ("p_ref_rps", "q_ref_rps", "r_ref_rps", "lambda")
+ROLLOUT_EXTRA_COLUMNS: tuple[str, ...] = REFERENCE_COLUMNS
+"""The columns a rollout table adds after the observation columns (:class:`~pilotcore.data.schema.RolloutIndex`)."""
 _RATE_COLUMNS = [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]
 
 
@@ -30,11 +40,13 @@ class RolloutConfig:
     """``params.yaml: evaluate``: sampling of recorded rollouts and the termination threshold."""
 
     sample_dt_s: float = 0.05
+    """Period of the recorded rollout rows (and of the learned policies' control), s."""
     pqr_deviation_limit_rps: float = 1.0
-    """A rollout is terminated when |P - P_ref|, |Q - Q_ref| or |R - R_ref| exceeds this."""
+    """A rollout is terminated when |P - P_ref|, |Q - Q_ref| or |R - R_ref| exceeds this, rad/s."""
     envelope_vt_fps: tuple[float, float] = (600.0, 900.0)
+    """Airspeed range (low, high) of the envelope a pilot model is judged over (the paper's), ft/s."""
     envelope_h_ft: tuple[float, float] = (10000.0, 20000.0)
-    """The envelope a pilot model is judged over (the paper's): off-grid trims are drawn inside it."""
+    """Altitude range (low, high) of that envelope, ft: off-grid trims are drawn inside it."""
     off_grid_trims: int = 8
     """Seeded random trims inside the envelope, flown beside the grid by every evaluation; none is trained on."""
     perturbed_starts: int = 8
@@ -55,15 +67,25 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class Rollout:
+    """One aircraft's flight along a reference: its table, how it ended and the paper's metrics."""
+
     rollout_id: str
+    """Names the rollout (maneuver and trim) in files and reports."""
     vt_fps: float
+    """Airspeed of the trim it started from, ft/s."""
     h_ft: float
+    """Altitude of the trim it started from, ft."""
     table: FloatArray
-    """(K, 22): the 18 observation columns, then p_ref, q_ref, r_ref, lambda."""
+    """(K, 22): the 18 observation columns, then p_ref, q_ref, r_ref, lambda
+    (:class:`~pilotcore.data.schema.RolloutIndex`)."""
     terminated_reason: str
+    """Why and when it was terminated (a departure or a P/Q/R deviation); empty when it flew to the end."""
     completed: bool
+    """It was not terminated and its flight meets the maneuver's criterion."""
     completion_reasons: tuple[str, ...]
+    """The criterion's failed tests (``no samples`` when nothing was recorded); empty when they all passed."""
     metrics: dict[str, float] = field(default_factory=dict)
+    """:func:`tracking_metrics` of the table: P-, Q-, R- and PQR-MSE, rad^2/s^2."""
     assessment: Assessment | None = None
     """The criterion's quantities (heading change, exit bank, ...) of what was flown, also when it failed."""
     margins: dict[str, float] = field(default_factory=dict)
@@ -86,7 +108,7 @@ def tracking_metrics(table: FloatArray) -> dict[str, float]:
     """P-, Q-, R- and PQR-MSE (rad^2/s^2) of a rollout table."""
     if not len(table):
         return {"p_mse": float("nan"), "q_mse": float("nan"), "r_mse": float("nan"), "pqr_mse": float("nan")}
-    error = table[:, _RATE_COLUMNS] - table[:, N_OBSERVATION_COLUMNS : N_OBSERVATION_COLUMNS + 3]
+    error = table[:, _RATE_COLUMNS] - table[:, ROLLOUT_REFERENCE_RATES]
     mse = np.mean(error**2, axis=0)
     return {"p_mse": float(mse[0]), "q_mse": float(mse[1]), "r_mse": float(mse[2]), "pqr_mse": float(mse.mean())}
 
@@ -94,7 +116,7 @@ def tracking_metrics(table: FloatArray) -> dict[str, float]:
 def on_step(reference: FloatArray, dt_s: float) -> FloatArray:
     """``reference`` (rows: t, P, Q, R, throttle, P_dot, Q_dot, R_dot) linearly resampled to the aircraft's step
     ``dt_s`` (JSBSim steps at 1/120 s, the references are on the source's 0.01 s); unchanged when they agree."""
-    t = reference[:, 0]
+    t = reference[:, ReferenceIndex.T_S]
     if len(t) < 2 or abs((t[-1] - t[0]) / (len(t) - 1) - dt_s) < 1e-9:
         return reference
     times = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt_s + 1e-9)) + 1) * dt_s
@@ -114,9 +136,9 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
     alive = np.ones(n, dtype=bool)
     held = aircraft.trim_commands
     for k in range(reference.shape[0]):
-        omega_ref = np.repeat(reference[k : k + 1, 1:4], n, axis=0)
-        omega_dot_ref = np.repeat(reference[k : k + 1, 5:8], n, axis=0)
-        throttle_ref = np.full(n, reference[k, 4])
+        omega_ref = np.repeat(reference[k : k + 1, REFERENCE_RATES], n, axis=0)
+        omega_dot_ref = np.repeat(reference[k : k + 1, REFERENCE_RATE_DERIVATIVES], n, axis=0)
+        throttle_ref = np.full(n, reference[k, ReferenceIndex.THROTTLE_REF])
         commands, lam = controller(aircraft, omega_ref, omega_dot_ref, throttle_ref, dt)
         commands = np.where(alive[:, None], commands, held)
         held = commands
@@ -135,7 +157,7 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         if not alive.any():
             break
         aircraft.step(commands)
-    stacked = np.stack(samples) if samples else np.zeros((0, n, N_OBSERVATION_COLUMNS + len(ROLLOUT_EXTRA_COLUMNS)))
+    stacked = np.stack(samples) if samples else np.zeros((0, n, N_ROLLOUT_COLUMNS))
     trims = aircraft.observation()
     out = []
     for i in range(n):
@@ -143,8 +165,9 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         verdict = assess(maneuver, table[:, :N_OBSERVATION_COLUMNS]) if len(table) > 1 else None
         completed = bool(verdict and verdict.completed and not reasons[i])
         why = tuple(verdict.reasons) if verdict else ("no samples",)
-        out.append(Rollout(rollout_ids[i], float(table[0, ObsIndex.VT_FPS]) if len(table) else float(trims[i, 1]),
-                           float(table[0, ObsIndex.H_FT]) if len(table) else float(trims[i, 12]),
+        out.append(Rollout(rollout_ids[i],
+                           float(table[0, ObsIndex.VT_FPS]) if len(table) else float(trims[i, ObsIndex.VT_FPS]),
+                           float(table[0, ObsIndex.H_FT]) if len(table) else float(trims[i, ObsIndex.H_FT]),
                            table, reasons[i], completed, why, tracking_metrics(table), verdict,
                            margins(maneuver.criterion, verdict) if verdict else {}))
     return out

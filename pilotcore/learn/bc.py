@@ -23,6 +23,7 @@ import polars as pl
 import torch
 
 from pilotcore import hold, kernels
+from pilotcore.data.schema import N_LABELLED_COLUMNS, OBSERVATION_COMMANDS, ROLLOUT_LABELS
 from pilotcore.errors import ConfigError
 from pilotcore.learn import checkpoint as checkpoint_store
 from pilotcore.learn import cores
@@ -37,7 +38,7 @@ from pilotcore.learn.policy import (
 
 FloatArray = npt.NDArray[np.float64]
 SOURCE_LIMITS_DEG = np.array([25.0, 21.5, 30.0])
-LABELLED_WIDTH = 26
+LABELLED_WIDTH = N_LABELLED_COLUMNS
 """Rollout columns (18 + 4 references/lambda) plus 4 expert-label columns."""
 
 
@@ -46,13 +47,19 @@ class BCConfig:
     """``params.yaml: bc``."""
 
     architecture: PolicyArchitecture = field(default_factory=PolicyArchitecture)
+    """Sizes of the composite autoencoder (``bc.architecture``)."""
     epochs: int = 30
+    """Most training passes over the windows; early stopping (``patience``) may end sooner."""
     batch_size: int = 64
+    """Windows per Adam step."""
     learning_rate: float = 1e-3
+    """Adam's step size."""
     patience: int = 4
     """Early stopping: epochs without a better validation loss."""
     reconstruction_weight: float = 1.0
+    """Weight of the window-reconstruction MSE added to the command MSE in the loss."""
     seed: int = 0
+    """Seeds the split by rollout, the initial weights and the order of the windows in each epoch."""
     bf16: bool = False
     """bfloat16 autocast (AMX on these CPUs), with the native kernels only; measured in ``pilot bench bc``."""
     threads: int = 1
@@ -66,6 +73,7 @@ class Windows:
     targets: FloatArray
     """(W, 4) normalised commands."""
     rollouts: list[str]
+    """The rollout id of each window, one per row of ``inputs``."""
 
 
 def load_rollouts(lake: Path, maneuver: str) -> dict[str, FloatArray]:
@@ -107,7 +115,7 @@ def make_windows(tables: dict[str, FloatArray], ids: list[str], window: int) -> 
         inputs.append(view)
         # C-DAgger tables carry the expert's labels after the 22 rollout columns; BC tables are the expert's own.
         labelled = table.shape[1] >= LABELLED_WIDTH
-        commands = table[:, LABELLED_WIDTH - 4 : LABELLED_WIDTH] if labelled else table[:, 14:18]
+        commands = table[:, ROLLOUT_LABELS] if labelled else table[:, OBSERVATION_COMMANDS]
         targets.append((commands / np.array([1.0, *SOURCE_LIMITS_DEG]))[window - 1 :])
         owners += [rollout_id] * len(view)
     if not inputs:

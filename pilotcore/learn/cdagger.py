@@ -29,7 +29,8 @@ import numpy.typing as npt
 from pilotcore.aircraft.factory import Fleet, make_aircraft
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.control.ndi import NDIConfig
-from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.data.schema import LABEL_COLUMNS as LABEL_COLUMNS  # the labels' names, as the stage writes them
+from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ROLLOUT_REFERENCE_RATES, ObsIndex, RolloutIndex
 from pilotcore.errors import ConfigError
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
 from pilotcore.evaluate.rollout import NDIPolicy, RolloutConfig, WindowPolicyController, eval_record, fly_reference
@@ -44,14 +45,23 @@ class StableSet:
     """X_stable: the states a C-DAgger trajectory must never leave (``params.yaml: cdagger.stable``)."""
 
     alpha_min_deg: float = -15.0
+    """Lowest angle of attack, deg."""
     alpha_max_deg: float = 30.0
+    """Highest angle of attack, deg."""
     nz_min_g: float = -4.0
+    """Lowest normal load factor, g (the Split-S's inverted push goes negative)."""
     nz_max_g: float = 9.0
+    """Highest normal load factor, g."""
     max_p_rps: float = 4.0
+    """Largest |roll rate|, rad/s."""
     max_q_rps: float = 2.0
+    """Largest |pitch rate|, rad/s."""
     max_r_rps: float = 1.0
+    """Largest |yaw rate|, rad/s."""
     min_h_ft: float = 1000.0
+    """Lowest altitude, ft."""
     min_vt_fps: float = 250.0
+    """Lowest true airspeed, ft/s."""
 
     def _bounds(self, obs: FloatArray) -> list[tuple[str, FloatArray, npt.NDArray[np.bool_]]]:
         """Per bound: its name, the quantity it bounds per row, and the rows beyond it."""
@@ -87,20 +97,29 @@ class CDaggerConfig:
     """``params.yaml: cdagger``."""
 
     iterations: int = 2
+    """Most iterations per maneuver; they end sooner once an iteration's e_pqr is below ``epsilon_pqr_rps``."""
     epsilon_pqr_rps: float = 0.01
+    """Stopping threshold on e_pqr, the mean of (dP + dQ + dR) / 3 over the new samples, rad/s: below it the
+    learner is not retrained and the iterations end."""
     gain_candidates: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+    """Confidence gains c_g flown side by side each iteration (each > 0); the feasible one with the largest
+    Lambda is chosen, the smallest when none is feasible."""
     rate_floor_rps: float = 0.05
+    """Floor on |reference rate| in the confidence band ``c_g * max(|ref|, floor)``, rad/s: keeps lambda defined
+    where the reference rate is near zero."""
     epochs_per_iteration: int = 20
+    """Most retraining epochs per iteration (replaces ``bc.epochs``; BC's early stopping still applies)."""
     learning_rate: float = 5e-4
     """Fine-tuning rate of the warm-started learner (lower than BC's: the BC rate undid the warm start)."""
     stable: StableSet = field(default_factory=StableSet)
+    """X_stable (``cdagger.stable``): a candidate gain whose trajectories leave it is not feasible."""
     dagger_beta: float = 0.5
     """Plain DAgger's schedule: the expert flies with probability ``dagger_beta ** (k - 1)`` in iteration k."""
     max_train_windows: int = 0
     """Retraining uses at most this many windows of the aggregate, drawn afresh (seeded) each iteration, so an
     iteration's cost stays flat as the data grow; 0: all of them."""
     seed: int = 0
-    """Seeds DAgger's expert/learner draws."""
+    """Seeds plain DAgger's expert/learner draws and the draw of ``max_train_windows`` (offset by the iteration)."""
 
     def validate(self, where: str) -> None:
         if not 0.0 < self.dagger_beta < 1.0:
@@ -115,10 +134,13 @@ class Settings:
     """What the iterations read of the project: the configs they use and the aircraft they fly."""
 
     cdagger: CDaggerConfig
+    """The iterations' own settings (``params.yaml: cdagger``)."""
     bc: BCConfig
     """The retraining's settings (epochs and learning rate replaced by ``cdagger``'s)."""
     ndi: NDIConfig
+    """The expert's gains (``params.yaml: ndi``)."""
     evaluate: RolloutConfig
+    """Sampling period and termination of every rollout flown (``params.yaml: evaluate``)."""
     fleet: Fleet
     """The source aircraft flies every iteration."""
 
@@ -169,16 +191,13 @@ class MixedController:
 
 def e_pqr(tables: list[FloatArray]) -> float:
     """The paper's e_pqr: mean over rollouts and samples of (dP + dQ + dR) / 3 (rad/s)."""
-    errors = [np.abs(t[:, [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]]
-                     - t[:, N_OBSERVATION_COLUMNS : N_OBSERVATION_COLUMNS + 3]).mean() for t in tables if len(t)]
+    errors = [np.abs(t[:, [ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - t[:, ROLLOUT_REFERENCE_RATES]).mean()
+              for t in tables if len(t)]
     return float(np.mean(errors)) if errors else float("inf")
 
 
 COMMAND_SCALE = np.array([1.0, 25.0, 21.5, 30.0])
 """Normalised command -> the control columns' units (throttle, deg), the same for source and target."""
-
-
-LABEL_COLUMNS = ("label_throttle", "label_elevator_deg", "label_aileron_deg", "label_rudder_deg")
 
 
 def labelled_tables(rollouts: list[Any], label_log: list[FloatArray], every: int, first: int) -> list[FloatArray]:
@@ -219,7 +238,7 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
     result = []
     for c, gain in enumerate(gains):
         chunk = rollouts[c * n : (c + 1) * n]
-        lam = float(sum(r.table[:, -1].sum() for r in chunk))
+        lam = float(sum(r.table[:, RolloutIndex.LAMBDA].sum() for r in chunk))
         ok = not mixed.violated[c * n : (c + 1) * n].any() and not any(r.terminated_reason for r in chunk)
         result.append({"gain": gain, "lambda_sum": lam, "feasible": ok, "rollouts": chunk,
                        "tables": labelled_tables(chunk, mixed.label_log, every, c * n)})

@@ -16,7 +16,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 from pilotcore.aircraft.envelope import departure_reason
-from pilotcore.data.schema import ObsIndex
+from pilotcore.data.schema import REFERENCE_RATE_DERIVATIVES, REFERENCE_RATES, ObsIndex, ReferenceIndex
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 
 FloatArray = npt.NDArray[np.float64]
@@ -39,14 +39,14 @@ REWARD_ERROR_CAP_RPS = 10.0
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """The environment's settings (``params.yaml: adapt``)."""
+    """The environment's settings (``params.yaml: adapt.env``)."""
 
     c_rl: float = 0.1
     """Authority of the residual: applied = base + c_rl * action."""
     pqr_deviation_limit_rps: float = 1.0
-    """Terminated when any of |dP|, |dQ|, |dR| exceeds this."""
+    """Terminated when any of |dP|, |dQ|, |dR| exceeds this, rad/s."""
     period_s: float = 0.05
-    """The agent (and the base policy) act every ``period_s``; the command is held in between."""
+    """Period the agent (and the base policy) act at, s; the command is held in between."""
     integral_scale_rad: float = 0.0
     """0: the paper's observation. Above 0, the observation also holds the P, Q, R errors integrated over the
     episode (rad: how far the attitude has drifted from the reference's), divided by this and clipped."""
@@ -157,8 +157,9 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
     ## Arguments
 
     ``make_aircraft`` (a callable returning a fresh aircraft), ``reference`` (rows t, P, Q, R, throttle,
-    P_dot, Q_dot, R_dot), ``trims`` (list of (vt ft/s, h ft)), ``base_policy`` (a window policy as used by
-    :class:`WindowPolicyController`, or None), ``config`` (:class:`EnvConfig`).
+    P_dot, Q_dot, R_dot: :class:`~pilotcore.data.schema.ReferenceIndex`), ``trims`` (list of (vt ft/s, h ft)),
+    ``base_policy`` (a window policy as used by :class:`WindowPolicyController`, or None), ``config``
+    (:class:`EnvConfig`).
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium declares it as an instance attribute)
@@ -190,12 +191,13 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         row = self._row()
         if self.base is None:
             return np.asarray(self.aircraft.trim_commands[0], dtype=np.float64)
-        command, _ = self.base(self.aircraft, row[None, 1:4], row[None, 5:8], np.array([row[4]]), self.dt)
+        command, _ = self.base(self.aircraft, row[None, REFERENCE_RATES], row[None, REFERENCE_RATE_DERIVATIVES],
+                               np.array([row[ReferenceIndex.THROTTLE_REF]]), self.dt)
         return np.asarray(command[0], dtype=np.float64)
 
     def _observe(self) -> npt.NDArray[np.float32]:
         obs = self.aircraft.observation()[0]
-        return observation_vector(obs, self._row()[1:4], self.base_command, self.k / max(1, self.n_steps),
+        return observation_vector(obs, self._row()[REFERENCE_RATES], self.base_command, self.k / max(1, self.n_steps),
                                   self.integral.scaled(0))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -219,8 +221,8 @@ class ManeuverTrackingEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float3
         self.k += 1
         obs = self.aircraft.observation()[0]
         ref = self._row()
-        self.integral.add(ref[None, 1:4], obs[None], self.dt)
-        errors = np.abs(obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - ref[1:4])
+        self.integral.add(ref[None, REFERENCE_RATES], obs[None], self.dt)
+        errors = np.abs(obs[[ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS]] - ref[REFERENCE_RATES])
         reason = end_reason(obs, errors, self.config.pqr_deviation_limit_rps)
         terminated = bool(reason)
         truncated = not terminated and self.k >= self.n_steps

@@ -44,10 +44,15 @@ class PolicyArchitecture:
     """Sizes of the composite autoencoder (``params.yaml: bc.architecture``)."""
 
     window: int = 50
+    """Samples per input window (the encoder's sequence length)."""
     encoder_hidden: int = 256
+    """Width of the encoder LSTM, which is also the size of the latent code."""
     encoder_layers: int = 2
+    """Stacked layers of the encoder LSTM."""
     decoder_hidden: int = 128
+    """Width of the decoder LSTM (one layer) that reconstructs the window from the code."""
     head_hidden: tuple[int, ...] = (256, 128)
+    """Widths of the head's hidden layers (tanh), from the code and current sample to the four commands."""
 
 
 class CompositeLSTMPolicy(nn.Module):

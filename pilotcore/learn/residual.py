@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import random
 import re
 import sys
+import tempfile
 import time
 import zipfile
 from collections.abc import Callable
@@ -67,7 +69,9 @@ class AdaptConfig:
     """``params.yaml: adapt`` (defaults: the paper's TD3 table)."""
 
     aircraft: str = "updated_target"
+    """The JSBSim target the residual is trained on and flown on: ``target`` or ``updated_target``."""
     env: EnvConfig = field(default_factory=EnvConfig)
+    """The tracking environment (``adapt.env``): C_RL, the period the agent acts at, termination, observation."""
     timesteps: int = 10000
     """Environment steps per maneuver (the agent acts every 0.05 s), summed over the ``n_envs`` copies."""
     n_envs: int = 1
@@ -85,8 +89,11 @@ class AdaptConfig:
     """Steps that only fill the replay buffer before learning, flown by the base policy plus the (zero) residual
     and exploration noise — never random actions."""
     learning_rate: float = 1e-3
+    """Adam's step size for the actor and both critics."""
     gamma: float = 0.99
+    """Discount factor per agent step (one ``env.period_s``)."""
     batch_size: int = 128
+    """Replay transitions per gradient step."""
     tau: float = 0.05
     """Target smoothing factor."""
     policy_delay: int = 8
@@ -94,11 +101,15 @@ class AdaptConfig:
     target_update_interval: int = 4
     """The target networks are updated every this many critic updates."""
     noise_std: float = 0.1
+    """Initial standard deviation of the Ornstein-Uhlenbeck exploration noise, in normalised action units."""
     noise_decay: float = 1e-5
     """Per-step decay of the OU standard deviation (MATLAB's StandardDeviationDecayRate)."""
     noise_theta: float = 0.15
+    """Mean-reversion rate of the Ornstein-Uhlenbeck noise, per second (integrated at ``env.period_s``)."""
     net_arch: tuple[int, ...] = (256, 256)
+    """Hidden-layer widths of the actor and of each critic (SB3's ``net_arch``)."""
     buffer_size: int = 200000
+    """Replay buffer capacity, transitions."""
     layer_norm_critic: bool = False
     """A LayerNorm after each hidden layer of both critics (the paper's critic has none)."""
     residual_penalty: float = 0.0
@@ -109,12 +120,15 @@ class AdaptConfig:
     c_rl_min, 1)`` with D the measured deviation of the updated target's dynamics from the target's
     (:func:`pilotcore.aircraft.change.dynamics_deviation`). 0: ``env.c_rl`` as given."""
     c_rl_min: float = 0.05
+    """Lower bound of C_RL under the rule of ``c_rl_per_deviation``."""
     scratch_c_rl: float = 1.0
     """TD3 from scratch (the baseline without a base policy) needs the full authority."""
     change_sweep: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
     """Sizes of the design change (0: the target, 1: the updated target) TL and TL + TD3 are flown at."""
     seed: int = 0
+    """Seeds torch, SB3's TD3, the exploration noise and the environments' trims."""
     threads: int = 2
+    """Torch threads for training, as :func:`pilotcore.learn.cores.torch_threads` grants them."""
 
     @property
     def gradient_steps(self) -> int:
@@ -534,7 +548,7 @@ _ADDRESS = re.compile(rb" at 0x[0-9a-f]+")
 """What an SB3 save would hold of the wall clock: the start time and the episode buffers' times."""
 
 
-def _write_td3_zip(model: TD3, path: Path) -> None:
+def td3_zip_bytes(model: TD3) -> bytes:
     """SB3's zip with the same bytes for the same model: no wall-clock fields, no memory addresses in the readable
     descriptions of its ``data`` entry (SB3 loads the pickled ``:serialized:`` values beside them), entries sorted
     and dated 1980-01-01, and a system-info entry naming the library versions only (SB3's names this machine's
@@ -542,34 +556,61 @@ def _write_td3_zip(model: TD3, path: Path) -> None:
     import gymnasium
     import stable_baselines3
 
-    raw = path.with_name(f"{path.name}.raw.zip")
-    try:
+    versions = (f"- Stable-Baselines3: {stable_baselines3.__version__}\n- PyTorch: {torch.__version__}\n"
+                f"- Numpy: {np.__version__}\n- Gymnasium: {gymnasium.__version__}\n")
+    out = io.BytesIO()
+    with tempfile.TemporaryDirectory(prefix="pilot-td3-") as work:
+        raw = Path(work) / "raw.zip"
         model.save(str(raw), exclude=list(SB3_WALL_CLOCK))
-        versions = (f"- Stable-Baselines3: {stable_baselines3.__version__}\n- PyTorch: {torch.__version__}\n"
-                    f"- Numpy: {np.__version__}\n- Gymnasium: {gymnasium.__version__}\n")
-        with zipfile.ZipFile(raw) as source, zipfile.ZipFile(path, "w") as target:
+        with zipfile.ZipFile(raw) as source, zipfile.ZipFile(out, "w") as target:
             for name in sorted(source.namelist()):
                 data = versions.encode() if name == "system_info.txt" else source.read(name)
                 if name == "data":  # the readable descriptions beside each pickled class name memory addresses
                     data = _ADDRESS.sub(b"", data)
                 target.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data,
                                 compress_type=zipfile.ZIP_DEFLATED)
-    finally:
-        raw.unlink(missing_ok=True)
+    return out.getvalue()
 
 
-def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
+@dataclass(frozen=True)
+class ResidualWeights:
+    """A trained residual in memory, exactly what :func:`save_weights` writes of it."""
+
+    actor_state: dict[str, torch.Tensor]
+    """The residual actor's state dict (the network of :func:`actor_network`)."""
+    td3_zip: bytes
+    """SB3's zip of the whole TD3 (:func:`td3_zip_bytes`)."""
+
+    def actor(self, net_arch: tuple[int, ...], env: EnvConfig) -> nn.Sequential:
+        """The actor as :func:`load_residual` gives it from the written directory."""
+        actor = actor_network(net_arch, env.n_observations)
+        actor.load_state_dict(self.actor_state)
+        actor.eval()
+        return actor
+
+
+def residual_weights(model: TD3) -> ResidualWeights:
+    """What of a trained TD3 is saved: the actor's state dict and SB3's zip."""
+    return ResidualWeights(model.actor.mu.state_dict(), td3_zip_bytes(model))
+
+
+def save_weights(weights: ResidualWeights, directory: Path, card: dict[str, Any]) -> Path:
     """The actor's state dict, SB3's zip and a card with both SHA-256s; the same training gives the same bytes."""
     directory.mkdir(parents=True, exist_ok=True)
     with atomic_path(directory / ACTOR_FILE) as tmp:
-        torch.save(model.actor.mu.state_dict(), tmp)
+        torch.save(weights.actor_state, tmp)
     with atomic_path(directory / SB3_FILE) as tmp:
-        _write_td3_zip(model, tmp)
+        tmp.write_bytes(weights.td3_zip)
     full = {**without_wall_clock(card), "actor_sha256": _sha256(directory / ACTOR_FILE),
             "td3_zip_sha256": _sha256(directory / SB3_FILE)}
     with atomic_path(directory / CARD_FILE) as tmp:
         tmp.write_text(json.dumps(full, indent=2, sort_keys=True, default=str) + "\n")
     return directory
+
+
+def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
+    """:func:`save_weights` of a trained TD3."""
+    return save_weights(residual_weights(model), directory, card)
 
 
 def load_residual(directory: Path) -> tuple[nn.Sequential, dict[str, Any]]:

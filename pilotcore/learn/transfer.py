@@ -42,18 +42,25 @@ class TransferConfig:
     source_stage: str = "cdagger"
     """Which source policy is transferred: ``models/<source_stage>/<maneuver>`` (cdagger or bc)."""
     learning_rate: float = 5e-5
+    """Adam's step size for fine-tuning the layers outside the frozen LSTMs."""
     batch_size: int = 64
+    """Windows per Adam step (fine-tuning)."""
     epochs: int = 2000
+    """Most fine-tuning passes over the demo's windows; early stopping (``patience``) may end sooner."""
     patience: int = 200
     """Early stopping: epochs without a better loss on the held-out tail."""
     validation_fraction: float = 0.15
     """The demo's last samples held out for early stopping (a window's length further is dropped as a gap)."""
     scratch_learning_rate: float = 2e-3
+    """Adam's step size for the comparison trained from scratch on the one demo (all layers, BC's loop)."""
     scratch_epochs: int = 300
+    """Most epochs of the from-scratch comparison."""
     scratch_patience: int = 30
+    """Early stopping of the from-scratch comparison: epochs without a better loss on the held-out tail."""
     weight_sweep: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4)
     """Weight increases (fraction of the target's gross weight; inertias scaled alike) the TL policy is flown at."""
     seed: int = 0
+    """Seeds torch and the order of the windows in each epoch, for fine-tuning and the from-scratch comparison."""
 
     def validate(self, where: str) -> None:
         if self.source_stage not in ("cdagger", "bc"):

@@ -18,7 +18,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from pilotcore.data.schema import ObsIndex
+from pilotcore.data.schema import REFERENCE_RATE_DERIVATIVES, REFERENCE_RATES, ObsIndex, ReferenceIndex
 from pilotcore.evaluate.rollout import WindowPolicyController, on_step
 from pilotcore.learn.env import (
     COMMAND_HIGH,
@@ -45,7 +45,7 @@ class ManeuverTrackingVecEnv(VecEnv):
 
     :param make_aircraft: returns a fresh aircraft whose backend can re-trim single instances
         (``reset_instances``: the JSBSim targets).
-    :param reference: rows t, P, Q, R, throttle, P_dot, Q_dot, R_dot.
+    :param reference: rows t, P, Q, R, throttle, P_dot, Q_dot, R_dot (:class:`~pilotcore.data.schema.ReferenceIndex`).
     :param trims: (vt ft/s, h ft) start points, drawn per episode.
     :param base_policy: the frozen window policy, or None to hold the trim command (TD3 from scratch).
     """
@@ -85,12 +85,13 @@ class ManeuverTrackingVecEnv(VecEnv):
         if self.base is None:
             return np.asarray(self.aircraft.trim_commands, dtype=np.float64)
         rows = self._rows()
-        command, _ = self.base(self.aircraft, rows[:, 1:4], rows[:, 5:8], rows[:, 4], self.dt)
+        command, _ = self.base(self.aircraft, rows[:, REFERENCE_RATES], rows[:, REFERENCE_RATE_DERIVATIVES],
+                               rows[:, ReferenceIndex.THROTTLE_REF], self.dt)
         return np.asarray(command, dtype=np.float64)
 
     def _observe(self, obs: FloatArray) -> npt.NDArray[np.float32]:
         rows = self._rows()
-        return np.stack([observation_vector(obs[i], rows[i, 1:4], self.base_command[i],
+        return np.stack([observation_vector(obs[i], rows[i, REFERENCE_RATES], self.base_command[i],
                                             self.k[i] / max(1, self.n_steps), self.integral.scaled(i))
                          if np.all(np.isfinite(obs[i])) else np.zeros(self.config.n_observations, np.float32)
                          for i in range(self.num_envs)])
@@ -119,8 +120,8 @@ class ManeuverTrackingVecEnv(VecEnv):
         self.k += 1
         self.steps += 1
         obs = self.aircraft.observation()
-        self.integral.add(self._rows()[:, 1:4], obs, self.dt)
-        errors = np.abs(obs[:, _PQR] - self._rows()[:, 1:4])
+        self.integral.add(self._rows()[:, REFERENCE_RATES], obs, self.dt)
+        errors = np.abs(obs[:, _PQR] - self._rows()[:, REFERENCE_RATES])
         reasons = [end_reason(obs[i], errors[i], self.config.pqr_deviation_limit_rps) for i in range(self.num_envs)]
         terminated = np.array([bool(r) for r in reasons])
         truncated = ~terminated & (self.k >= self.n_steps)

@@ -25,25 +25,31 @@ class Phase:
     """One phase of a maneuver; angles in degrees, heading change measured from the maneuver's start."""
 
     name: str
+    """The phase's name, as the pilot's phase log records it."""
     roll: str
     """``bank``: fly ``bank_deg`` (or ``bank_schedule``); ``hold``: no roll input (p -> 0)."""
     pitch: str
     """``nz``: pull ``nz_g``; ``hold_pitch``: keep the pitch attitude of the phase entry; ``level``: level off."""
     throttle: float
+    """Throttle setting the pilot moves to in this phase (0 to 1, set for the reference aircraft)."""
     bank_deg: float = 0.0
+    """Bank angle a ``bank`` phase flies, deg."""
     bank_schedule: tuple[tuple[float, float], ...] = ()
     """(heading change deg, bank deg) points, interpolated; overrides ``bank_deg`` when given."""
     nz_g: float = 1.0
+    """Load factor an ``nz`` phase pulls, g."""
     exit_bank_within_deg: float | None = None
-    """Phase ends once |bank - target| is below this ..."""
+    """Phase ends once |bank - target| is below this many deg ..."""
     exit_heading_change_deg: float | None = None
-    """... or once the heading has changed by at least this ..."""
+    """... or once the heading has changed by at least this many deg ..."""
     exit_upright_climbing: bool = False
     """... or once the aircraft is upright again with the nose at or above the horizon (after a pull-through)."""
     exit_level_s: float | None = None
-    """... or once it has been wings level and level (|bank| < 10, |theta| < 5 deg) this long."""
+    """... or once it has been wings level and level (|bank| < 10, |theta - alpha| < 5 deg) this many s."""
     min_duration_s: float = 0.5
+    """No exit condition ends the phase before this, s."""
     max_duration_s: float = 40.0
+    """The phase ends after this whatever its exit conditions, s."""
 
     def bank_target_deg(self, heading_change_deg: float) -> float:
         if not self.bank_schedule:
@@ -57,22 +63,34 @@ class Criterion:
     """When a flown maneuver counts as completed."""
 
     heading_change_deg: float = 180.0
+    """Heading change the maneuver must achieve, deg."""
     heading_tolerance_deg: float = 15.0
+    """Largest |heading change - heading_change_deg| accepted, deg."""
     exit_bank_within_deg: float = 15.0
+    """Largest |bank| at the last sample, deg."""
     min_altitude_ft: float = 1000.0
+    """Lowest altitude allowed anywhere in the flight, ft."""
     min_airspeed_fps: float = 200.0
+    """Lowest true airspeed allowed anywhere in the flight, ft/s."""
     alpha_range_deg: tuple[float, float] = (-20.0, 30.0)
-    """Inverted flight (the split-S entry) flies at negative alpha."""
+    """Angle of attack (low, high) the flight must stay within, deg; inverted flight (the split-S entry) flies
+    at negative alpha."""
     climb: bool | None = None
     """True: must end higher than it started (chandelle); False: lower (split-S); None: either."""
 
 
 @dataclass(frozen=True)
 class Maneuver:
+    """A maneuver as data: what the pilot flies, phase by phase, and when it counts as completed."""
+
     id: str
+    """Short name, as params.yaml and file names spell it (``split_s``)."""
     description: str
+    """What the maneuver is, in a pilot's words."""
     phases: tuple[Phase, ...]
+    """The phases in the order they are flown."""
     criterion: Criterion = field(default_factory=Criterion)
+    """When a flown trajectory counts as this maneuver."""
 
 
 SPLIT_S = Maneuver(
@@ -125,15 +143,26 @@ def wrap_deg(angle: FloatArray | float) -> FloatArray | float:
 
 @dataclass(frozen=True)
 class Assessment:
+    """A maneuver's criterion applied to one flown trajectory (:func:`assess`)."""
+
     completed: bool
+    """Every test of the criterion passed (and the trajectory is finite)."""
     reasons: tuple[str, ...]
+    """One line per failed test; empty when completed."""
     heading_change_deg: float
+    """|Heading at the end - heading at the start| (unwrapped), deg."""
     exit_bank_deg: float
+    """Bank angle at the last sample, wrapped to [-180, 180), deg."""
     altitude_change_ft: float
+    """Altitude at the end minus altitude at the start, ft."""
     min_altitude_ft: float
+    """Lowest altitude of the flight, ft."""
     min_airspeed_fps: float
+    """Lowest true airspeed of the flight, ft/s."""
     alpha_min_deg: float = 0.0
+    """Lowest angle of attack of the flight, deg."""
     alpha_max_deg: float = 0.0
+    """Highest angle of attack of the flight, deg."""
 
 
 MARGINS = ("heading_deg", "exit_bank_deg", "altitude_ft", "airspeed_fps", "alpha_deg", "climb_ft")

@@ -18,11 +18,16 @@ import pyarrow as pa
 
 from pilotcore.data.demos import read_demo
 from pilotcore.data.io import write_parquet
-from pilotcore.data.schema import ObsIndex
+from pilotcore.data.schema import REFERENCE_TABLE_COLUMNS, ObsIndex, ReferenceIndex
 
 FloatArray = npt.NDArray[np.float64]
-REFERENCE_TABLE_COLUMNS = ("t_s", "p_ref_rps", "q_ref_rps", "r_ref_rps", "throttle_ref",
-                           "p_dot_ref_rps2", "q_dot_ref_rps2", "r_dot_ref_rps2")
+_TRACKED = ((ReferenceIndex.P_REF_RPS, ObsIndex.P_RPS), (ReferenceIndex.Q_REF_RPS, ObsIndex.Q_RPS),
+            (ReferenceIndex.R_REF_RPS, ObsIndex.R_RPS), (ReferenceIndex.THROTTLE_REF, ObsIndex.THROTTLE))
+"""Each reference column and the demonstration column it is extracted from."""
+_DERIVATIVES = ((ReferenceIndex.P_REF_RPS, ReferenceIndex.P_DOT_REF_RPS2),
+                (ReferenceIndex.Q_REF_RPS, ReferenceIndex.Q_DOT_REF_RPS2),
+                (ReferenceIndex.R_REF_RPS, ReferenceIndex.R_DOT_REF_RPS2))
+"""Each reference rate and the column of its derivative."""
 
 
 @dataclass(frozen=True)
@@ -30,8 +35,10 @@ class ReferenceConfig:
     """``params.yaml: references``."""
 
     smoothing_s: float = 0.1
+    """Standard deviation of the zero-phase Gaussian kernel the demo's rates and throttle are smoothed with, s
+    (0: no smoothing)."""
     dt_s: float = 0.01
-    """Resampling period: the control period of the source simulation."""
+    """Resampling period: the control period of the source simulation, s."""
 
 
 def gaussian_smooth(signal: FloatArray, sample_dt_s: float, sigma_s: float) -> FloatArray:
@@ -47,16 +54,16 @@ def gaussian_smooth(signal: FloatArray, sample_dt_s: float, sigma_s: float) -> F
 
 
 def extract(observations: FloatArray, config: ReferenceConfig) -> FloatArray:
-    """(M, 8) reference rows in :data:`REFERENCE_TABLE_COLUMNS` order on a grid of ``config.dt_s``."""
+    """(M, 8) reference rows in :class:`ReferenceIndex` order on a grid of ``config.dt_s``."""
     t = observations[:, ObsIndex.T_S]
     sample_dt = float(np.median(np.diff(t)))
     grid = np.arange(t[0], t[-1] + 1e-9, config.dt_s)
     out = np.empty((grid.size, len(REFERENCE_TABLE_COLUMNS)))
-    out[:, 0] = grid
-    for k, column in enumerate((ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS, ObsIndex.THROTTLE), start=1):
+    out[:, ReferenceIndex.T_S] = grid
+    for k, column in _TRACKED:
         out[:, k] = np.interp(grid, t, gaussian_smooth(observations[:, column], sample_dt, config.smoothing_s))
-    for k in range(3):
-        out[:, 5 + k] = np.gradient(out[:, 1 + k], grid)
+    for rate, derivative in _DERIVATIVES:
+        out[:, derivative] = np.gradient(out[:, rate], grid)
     return out
 
 
@@ -82,6 +89,8 @@ def write_references(demo_paths: list[Path], out_dir: Path, config: ReferenceCon
 
 
 PAPER_TRIM = (750.0, 15000.0)
+"""The paper's demonstration trim (vt_fps, h_ft): 750 ft/s at 15,000 ft. The paper's tables are flown from it,
+the synthetic pilot's gains were tuned at it and the simulator benchmarks trim there."""
 
 
 def reference_path(references_dir: Path, trim: tuple[float, float], maneuver: str) -> Path:

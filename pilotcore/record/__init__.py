@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.data.io import atomic_path
-from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
+from pilotcore.data.schema import ObsIndex, RolloutIndex
 from pilotcore.record import canonical
 
 FloatArray = npt.NDArray[np.float64]
@@ -96,12 +96,12 @@ def _log_rollout(rec: Any, rr: Any, entity: str, table: FloatArray, info: str) -
                      columns=rr.Transform3D.columns(translation=position, mat3x3=rotation))
     for k, name in enumerate(("p", "q", "r")):
         _series(rec, rr, f"{entity}/pqr/{name}", name, times, table[:, ObsIndex.P_RPS + k])
-        if table.shape[1] > N_OBSERVATION_COLUMNS:
-            _series(rec, rr, f"{entity}/pqr/{name}_ref", f"{name}_ref", times, table[:, N_OBSERVATION_COLUMNS + k])
+        if table.shape[1] > RolloutIndex.P_REF_RPS:
+            _series(rec, rr, f"{entity}/pqr/{name}_ref", f"{name}_ref", times, table[:, RolloutIndex.P_REF_RPS + k])
     for name, column in _CONTROLS:
         _series(rec, rr, f"{entity}/controls/{name}", name, times, table[:, column])
-    if table.shape[1] > N_OBSERVATION_COLUMNS + 3:
-        _series(rec, rr, f"{entity}/lambda", "lambda", times, table[:, N_OBSERVATION_COLUMNS + 3])
+    if table.shape[1] > RolloutIndex.LAMBDA:
+        _series(rec, rr, f"{entity}/lambda", "lambda", times, table[:, RolloutIndex.LAMBDA])
     rec.log(f"{entity}/info", rr.TextDocument(info), static=True)
 
 

@@ -6,12 +6,17 @@ Per maneuver: the deviation of the updated target's dynamics from the target's i
 on the updated target at that trim, the TL policy alone, TL + TD3, the source-model NDI (no learning) and TD3
 from scratch at the same budget are flown through the common evaluator, with the TL policy on the nominal
 target as the yardstick; and TL vs TL + TD3 over the size of the design change (:func:`change_table`).
+
+:func:`run_maneuver` and :func:`run` compute all of it and write nothing but TD3's training checkpoints (a killed
+stage resumes each training run where it stopped); :func:`write` writes the models, recordings, metrics, report
+and plots.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,38 +27,131 @@ from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft
 from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.io import atomic_path, write_json
 from pilotcore.evaluate.figures import plot_trajectories
-from pilotcore.evaluate.rollout import WindowPolicyController, eval_record, fly_point
+from pilotcore.evaluate.rollout import Rollout, WindowPolicyController, eval_record, fly_point
 from pilotcore.learn import residual
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT, run_key
 from pilotcore.learn.env import ENV_ID
 from pilotcore.learn.policy import load_model
 from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
+from pilotcore.maneuvers import Maneuver
 from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.record import entity_name, write_curves, write_recording
-from pilotcore.stages.project import source_params
+from pilotcore.stages.project import ProjectParams, source_params
 
 CHECKPOINTS = CHECKPOINT_ROOT / "adapt"
 """Where the stage's TD3 training checkpoints live until its outputs are written."""
 
 
-def _fly(aircraft: Any, controller: Any, reference: Any, maneuver: Any, project: Any, point: Any) -> Any:
+def _fly(aircraft: Any, controller: Any, reference: Any, maneuver: Any, project: ProjectParams,
+         point: tuple[float, float]) -> Rollout:
     return fly_point(aircraft, controller, reference, maneuver, project.evaluate, point)
 
 
-def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: Path, models: Path,
-                   checkpoints: Path | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class AdaptInputs:
+    """What the stage reads."""
 
+    tl_models: Path
+    """The tl stage's policies, one directory per maneuver (``models/tl``)."""
+    references: Path
+    """The folder of references (``data/references``)."""
+    checkpoints: Path | None = CHECKPOINTS
+    """Where TD3 training checkpoints live until the outputs are written (None: none, no resume)."""
+
+
+@dataclass(frozen=True)
+class AdaptOutputs:
+    """What the stage writes."""
+
+    models: Path
+    """``<models>/adapt/<maneuver>`` and ``<models>/adapt_scratch/<maneuver>`` go here."""
+    metrics: Path
+    """The metrics JSON (``metrics/adapt.json``)."""
+    recording: Path
+    """The Rerun recording of every flight; the training curves go beside it as ``<stem>_training.rrd``."""
+    reports: Path
+    """The folder of ``adapt.md`` and the figures (``reports/adapt``)."""
+    plots: Path
+    """The folder of the DVC plot files (``plots/adapt``)."""
+
+
+@dataclass(frozen=True)
+class AdaptManeuver:
+    """One maneuver's adaptation: the two trained residuals and every flight of the comparisons."""
+
+    tl_td3: residual.ResidualWeights
+    """The residual trained on top of the TL policy."""
+    tl_td3_card: dict[str, Any]
+    """Its model card."""
+    scratch: residual.ResidualWeights
+    """TD3 from scratch at the same budget (no base policy)."""
+    scratch_card: dict[str, Any]
+    """Its model card."""
+    rows: dict[str, dict[str, Any]]
+    """``pilot eval`` fields per policy: ``tl_nominal_target`` (the yardstick), then on the updated target
+    ``tl``, ``tl_td3``, ``ndi_source_model`` and ``td3_scratch``."""
+    c_rl: dict[str, Any]
+    """The measured deviation of the updated target's dynamics per surface, ``deviation``, ``c_rl`` and its
+    ``rule``."""
+    curve: list[dict[str, Any]]
+    """TL + TD3's training episodes (``timesteps``, ``episode_reward``, ``q0``, ...)."""
+    scratch_curve: list[dict[str, Any]]
+    """TD3 from scratch's training episodes."""
+    evaluations: list[dict[str, Any]]
+    """TL + TD3's periodic evaluations (``timesteps``, ``pqr_mse``, ``completed``, ``eval_reward``)."""
+    kept_actor_of_step: int
+    """The step of the evaluation whose actor is kept."""
+    scratch_kept_actor_of_step: int
+    """The same for TD3 from scratch."""
+    scratch_learned: dict[str, Any]
+    """:func:`scratch_summary`: whether TD3 from scratch beat holding the trim command, in words too."""
+    change_sweep: list[dict[str, Any]]
+    """:func:`change_table` of TL and TL + TD3 along the design change."""
+    runs: dict[str, Rollout]
+    """Every flight by name, for the recording and the figures."""
+
+    def metrics(self, recording: Path) -> dict[str, Any]:
+        """This maneuver's part of ``metrics/adapt.json``."""
+        rows = self.rows
+        return {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
+                   for name, row in rows.items()},
+                "kept_actor_of_step": self.kept_actor_of_step,
+                "scratch_kept_actor_of_step": self.scratch_kept_actor_of_step,
+                "td3_scratch_learned": self.scratch_learned["learned"],
+                "td3_scratch_summary": self.scratch_learned["summary"],
+                "deviation": self.c_rl["deviation"], "c_rl": self.c_rl["c_rl"],
+                "tl_td3_vs_tl_nominal": rows["tl_td3"]["pqr_mse"] / rows["tl_nominal_target"]["pqr_mse"],
+                "change_sweep": {f"x{row['size']:g}": {
+                    "deviation": row["deviation"],
+                    **{name: {"completed": row[name]["completed"], "pqr_mse": row[name]["pqr_mse"]}
+                       for name in ("tl", "tl_td3")}} for row in self.change_sweep}}
+
+
+@dataclass(frozen=True)
+class AdaptResult:
+    """The stage's result: every maneuver's :class:`AdaptManeuver`."""
+
+    maneuvers: dict[str, AdaptManeuver]
+    """By maneuver id, in the order of ``sweep.maneuvers``."""
+
+    def metrics(self, recording: Path) -> dict[str, Any]:
+        """``metrics/adapt.json``."""
+        return {m: r.metrics(recording) for m, r in self.maneuvers.items()}
+
+
+def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) -> AdaptManeuver:
+    """C_RL from the measured deviation, TD3 on top of the TL policy and from scratch, then every policy flown
+    on the updated target at the demo trim and along the design change."""
     measured = residual.measured_c_rl(project.fleet, project.adapt, project.sweep.demo_vt_fps,
                                       project.sweep.demo_h_ft)
     config: residual.AdaptConfig = residual.replace_env(project.adapt, c_rl=measured["c_rl"])
     maneuver = maneuvers.get(maneuver_id)
-    reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver_id))
-    point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
-    base_dir = tl_models / maneuver_id
+    reference = load_reference(reference_path(inputs.references, project.sweep.demo_trim, maneuver_id))
+    point = project.sweep.demo_trim
+    base_dir = inputs.tl_models / maneuver_id
     base_model, base_card = load_model(base_dir)
     base = TorchPolicy(base_model)
-    period = project.evaluate.sample_dt_s
 
     def plane() -> Any:
         return make_aircraft(config.aircraft, project.fleet)
@@ -70,7 +168,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
                        point], reference)
 
     def at(name: str) -> Path | None:
-        return checkpoints / f"{maneuver_id}-{name}.pt" if checkpoints is not None else None
+        return inputs.checkpoints / f"{maneuver_id}-{name}.pt" if inputs.checkpoints is not None else None
 
     model, curves, seconds = residual.train(environments(base, config.env), config, f"adapt {maneuver_id}",
                                             at("tl_td3"), depends, score=score)
@@ -82,7 +180,7 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
             "params": dataclasses.asdict(config), "c_rl": measured, "trim": list(point), "train_seconds": seconds,
             "steps_per_s": config.timesteps / seconds, "episodes": len(curve),
             "evaluations": curves["evaluations"], "kept_actor_of_step": kept}
-    residual.save_residual(model, models / "adapt" / maneuver_id, card)
+    weights = residual.residual_weights(model)
 
     print(f"[adapt {maneuver_id}] TD3 {config.timesteps:,} steps in {seconds:.0f} s "
           f"({config.timesteps / seconds:.0f} env steps/s)", file=sys.stderr, flush=True)
@@ -92,39 +190,44 @@ def adapt_maneuver(project: Any, maneuver_id: str, tl_models: Path, references: 
         depends, keep_start=False)
     scratch_curve = scratch_curves["episodes"]
     scratch_kept = residual.kept_evaluation(scratch_curves["evaluations"], scored=False, keep_start=False)["timesteps"]
-    residual.save_residual(scratch, models / "adapt_scratch" / maneuver_id,
-                           {**card, "stage": "adapt_scratch", "base": None,
-                            "env": dataclasses.asdict(scratch_config.env), "train_seconds": scratch_seconds,
-                            "steps_per_s": config.timesteps / scratch_seconds, "episodes": len(scratch_curve),
-                            "evaluations": scratch_curves["evaluations"], "kept_actor_of_step": scratch_kept})
+    scratch_weights = residual.residual_weights(scratch)
+    scratch_card = {**card, "stage": "adapt_scratch", "base": None, "env": dataclasses.asdict(scratch_config.env),
+                    "train_seconds": scratch_seconds, "steps_per_s": config.timesteps / scratch_seconds,
+                    "episodes": len(scratch_curve), "evaluations": scratch_curves["evaluations"],
+                    "kept_actor_of_step": scratch_kept}
 
-    actor, _ = residual.load_residual(models / "adapt" / maneuver_id)
-    scratch_actor, _ = residual.load_residual(models / "adapt_scratch" / maneuver_id)
-    updated = make_aircraft(config.aircraft, project.fleet)
-    runs = {
-        "tl_nominal_target": _fly(make_aircraft("target", project.fleet), WindowPolicyController(base, period),
-                                  reference, maneuver, project, point),
-        "tl": _fly(updated, WindowPolicyController(base, period), reference, maneuver, project, point),
-        "tl_td3": _fly(updated, residual.ResidualController(base, actor, reference, config.env), reference, maneuver,
-                       project, point),
-        "ndi_source_model": _fly(updated, SourceModelNDI(project.ndi, source_params(project)), reference,
-                                 maneuver, project, point),
-        "td3_scratch": _fly(updated, residual.ResidualController(None, scratch_actor, reference, scratch_config.env),
-                            reference, maneuver, project, point),
-    }
+    actor = weights.actor(config.net_arch, config.env)
+    runs = _flights(project, config, base, reference, maneuver, {
+        "tl_td3": residual.ResidualController(base, actor, reference, config.env),
+        "td3_scratch": residual.ResidualController(
+            None, scratch_weights.actor(config.net_arch, scratch_config.env), reference, scratch_config.env)})
     rows = {name: eval_record(run, maneuver_id, "target" if name == "tl_nominal_target" else config.aircraft, name,
                               "") for name, run in runs.items()}
     reference_s = float(reference[-1, 0] - reference[0, 0])
     scratch_learned = scratch_summary(scratch_curves["evaluations"], scratch_kept, runs["td3_scratch"], reference_s)
     table = change_table(project, maneuver_id, base, reference, (actor, config.env), runs)
-    return {"rows": rows, "curve": curve, "scratch_curve": scratch_curve, "change_sweep": table, "runs": runs,
-            "evaluations": curves["evaluations"], "scratch_evaluations": scratch_curves["evaluations"],
-            "kept_actor_of_step": kept, "scratch_kept_actor_of_step": scratch_kept,
-            "scratch_learned": scratch_learned, "c_rl": measured,
-            "train_seconds": seconds, "steps_per_s": config.timesteps / seconds, "scratch_seconds": scratch_seconds}
+    return AdaptManeuver(weights, card, scratch_weights, scratch_card, rows, measured, curve, scratch_curve,
+                         curves["evaluations"], kept, scratch_kept, scratch_learned, table, runs)
 
 
-def tl_change_sweep(project: Any, tl_models: Path, references: Path, sizes: tuple[float, ...]
+def _flights(project: ProjectParams, config: residual.AdaptConfig, base: TorchPolicy, reference: Any,
+             maneuver: Maneuver, residuals: dict[str, residual.ResidualController]) -> dict[str, Rollout]:
+    """At the demo trim: TL on the nominal target (the yardstick), then on the updated target TL alone, TL + TD3,
+    the source-model NDI and TD3 from scratch (``residuals``: the two trained controllers)."""
+    point, period = project.sweep.demo_trim, project.evaluate.sample_dt_s
+    updated = make_aircraft(config.aircraft, project.fleet)
+    return {
+        "tl_nominal_target": _fly(make_aircraft("target", project.fleet), WindowPolicyController(base, period),
+                                  reference, maneuver, project, point),
+        "tl": _fly(updated, WindowPolicyController(base, period), reference, maneuver, project, point),
+        "tl_td3": _fly(updated, residuals["tl_td3"], reference, maneuver, project, point),
+        "ndi_source_model": _fly(updated, SourceModelNDI(project.ndi, source_params(project)), reference,
+                                 maneuver, project, point),
+        "td3_scratch": _fly(updated, residuals["td3_scratch"], reference, maneuver, project, point),
+    }
+
+
+def tl_change_sweep(project: ProjectParams, tl_models: Path, references: Path, sizes: tuple[float, ...]
                     ) -> dict[str, list[dict[str, Any]]]:
     """Per maneuver, :func:`change_table` of the TL policy alone: where along the design change TL stops
     completing (``pilot change-sweep``, to choose the updated target)."""
@@ -151,8 +254,9 @@ def scratch_summary(evaluations: list[dict[str, Any]], kept: int, run: Any, refe
             "summary": summary if learned else f"did not learn to beat holding the trim command: {summary}"}
 
 
-def change_table(project: Any, maneuver_id: str, base: Any, reference: Any, residual_of: tuple[Any, Any] | None,
-                 runs: dict[str, Any] | None = None, sizes: tuple[float, ...] | None = None) -> list[dict[str, Any]]:
+def change_table(project: ProjectParams, maneuver_id: str, base: Any, reference: Any,
+                 residual_of: tuple[Any, Any] | None, runs: dict[str, Any] | None = None,
+                 sizes: tuple[float, ...] | None = None) -> list[dict[str, Any]]:
     """TL (and TL + TD3 when ``residual_of`` is (actor, env config)) flown on the aircraft at each size of the
     design change (``sizes``, default ``adapt.change_sweep``: 0 the target, 1 ``adapt.aircraft``), with the
     measured deviation of the dynamics at that size; the rollouts go into ``runs`` when given."""
@@ -179,7 +283,7 @@ def change_table(project: Any, maneuver_id: str, base: Any, reference: Any, resi
     return rows
 
 
-def _changes(project: Any) -> str:
+def _changes(project: ProjectParams) -> str:
     """The updated target's parameters that differ from the target's, as ``name target -> updated``."""
     nominal, updated = project.fleet.targets["target"], project.fleet.targets[project.adapt.aircraft]
     return ", ".join(f"{name} {a:g} -> {b:g}" for name, a, b in differences(nominal, updated))
@@ -189,7 +293,7 @@ def _outcome(row: dict[str, Any]) -> str:
     return "yes" if row["completed"] else f"no ({row['terminated_reason'] or '; '.join(row['completion_reasons'])})"
 
 
-def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Path, plots: Path) -> None:
+def write_reports(results: dict[str, AdaptManeuver], project: ProjectParams, reports: Path, plots: Path) -> None:
     """``adapt.md`` (the change, TL vs TL+TD3 and the baselines, the change-size table, the learning curve),
     3D trajectories and training curves as PNG, and the curves as DVC plot files under ``plots``."""
     import matplotlib
@@ -198,7 +302,7 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
     import matplotlib.pyplot as plt
 
     config = project.adapt
-    measured = next(iter(results.values()))["c_rl"]
+    measured = next(iter(results.values())).c_rl
     lines = ["# Residual TD3 on the updated target", "",
              f"Updated target (`{config.aircraft}`): {_changes(project) or 'no change'}.", "",
              f"Measured deviation of its dynamics from the target's (doublet on each surface at "
@@ -210,12 +314,12 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
              f"({config.n_envs} environments side by side, {config.updates_per_step:g} gradient steps per "
              f"environment step); PQR-MSE in rad²/s² at the demo trim.", ""]
     for maneuver, result in results.items():
-        rows = result["rows"]
+        rows = result.rows
         lines += [f"## {maneuver}", "",
-                  f"Training: {len(result['curve'])} episodes; the actor kept is the best evaluation (every "
+                  f"Training: {len(result.curve)} episodes; the actor kept is the best evaluation (every "
                   f"{config.eval_every} steps, step 0 = TL alone; completed first, then the lowest PQR-MSE): step "
-                  f"{result['kept_actor_of_step']}. TD3 from scratch: "
-                  f"{result['scratch_learned']['summary']}.", "",
+                  f"{result.kept_actor_of_step}. TD3 from scratch: "
+                  f"{result.scratch_learned['summary']}.", "",
                   "| policy | aircraft | P | Q | R | PQR | completed |", "|---|---|---|---|---|---|---|"]
         for row in rows.values():
             lines.append(f"| {row['policy']} | {row['aircraft']} | {row['p_mse']:.4g} | {row['q_mse']:.4g} | "
@@ -225,27 +329,27 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
                   "Size of the design change (0: the target, 1: the updated target):", "",
                   "| change | deviation | TL PQR | TL completed | TL+TD3 PQR | TL+TD3 completed |",
                   "|---|---|---|---|---|---|"]
-        for row in result["change_sweep"]:
+        for row in result.change_sweep:
             lines.append(f"| x{row['size']:g} | {row['deviation']:.3f} | {row['tl']['pqr_mse']:.4g} | "
                          f"{_outcome(row['tl'])} | {row['tl_td3']['pqr_mse']:.4g} | {_outcome(row['tl_td3'])} |")
         lines += ["", "Learning curve (TL + the residual flown through the evaluator):", "",
                   "| step | PQR | completed |", "|---|---|---|"]
         lines += [f"| {e['timesteps']} | {e['pqr_mse']:.4g} | {'yes' if e['completed'] else 'no'} |"
-                  for e in result["evaluations"]]
+                  for e in result.evaluations]
         lines.append("")
-        runs = result["runs"]
+        runs = result.runs
         plot_trajectories({"TL on the nominal target": runs["tl_nominal_target"].table,
                            "TL on the updated target": runs["tl"].table,
                            "TL+TD3 on the updated target": runs["tl_td3"].table},
                           f"{maneuver}: TL vs TL+TD3", reports / f"{maneuver}_trajectory.png")
-        write_json({"curve": result["curve"]}, plots / f"{maneuver}.json")
-        write_json({"evaluations": [{**e, "completed": int(e["completed"])} for e in result["evaluations"]]},
+        write_json({"curve": result.curve}, plots / f"{maneuver}.json")
+        write_json({"evaluations": [{**e, "completed": int(e["completed"])} for e in result.evaluations]},
                    plots / f"{maneuver}_evaluations.json")
         fig, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
-        for label, curve in (("TL+TD3", result["curve"]), ("TD3 from scratch", result["scratch_curve"])):
+        for label, curve in (("TL+TD3", result.curve), ("TD3 from scratch", result.scratch_curve)):
             if curve:
                 axes[0].plot([c["timesteps"] for c in curve], [c["episode_reward"] for c in curve], label=label)
-        evaluations = result["evaluations"]
+        evaluations = result.evaluations
         steps = [e["timesteps"] for e in evaluations]
         axes[1].semilogy(steps, [e["pqr_mse"] for e in evaluations], "o-", label="TL+TD3")
         axes[1].axhline(rows["tl_nominal_target"]["pqr_mse"], color="k", ls="--", label="TL, nominal target")
@@ -265,49 +369,29 @@ def write_reports(results: dict[str, dict[str, Any]], project: Any, reports: Pat
         tmp.write_text("\n".join(lines))
 
 
-def run_stage(project: Any, tl_models: Path, references: Path, models: Path, metrics_path: Path, recording: Path,
-              reports: Path, plots: Path, checkpoints: Path = CHECKPOINTS) -> dict[str, Any]:
-    """Every maneuver in turn, then recordings, metrics and reports. TD3 training checkpoints under
-    ``checkpoints`` (a killed stage resumes each training run where it stopped); the folder goes once the
-    outputs exist. The ``adapt`` flow runs the same two steps with the maneuvers side by side."""
-    import shutil
-
-    results = {m: adapt_maneuver(project, m, tl_models, references, models, checkpoints)
-               for m in project.sweep.maneuvers}
-    metrics = write_stage(project, results, metrics_path, recording, reports, plots)
-    shutil.rmtree(checkpoints, ignore_errors=True)
-    return metrics
+def run(project: ProjectParams, inputs: AdaptInputs) -> AdaptResult:
+    """:func:`run_maneuver` for every maneuver in turn (the ``adapt`` flow runs them side by side)."""
+    return AdaptResult({m: run_maneuver(project, m, inputs) for m in project.sweep.maneuvers})
 
 
-def write_stage(project: Any, results: dict[str, dict[str, Any]], metrics_path: Path, recording: Path,
-                reports: Path, plots: Path) -> dict[str, Any]:
-    """The stage's outputs from every maneuver's :func:`adapt_maneuver` result: the Rerun recordings of all
-    rollouts and of the training curves, ``metrics/adapt.json``, the report and the plots."""
-
-    write_recording(recording, "adapt", [(f"{m}/{entity_name(name)}", run.table,
-                                          run.describe(f"{m} {name}"))
-                                         for m, r in results.items() for name, run in r["runs"].items()])
+def write(project: ProjectParams, result: AdaptResult, outputs: AdaptOutputs) -> dict[str, Any]:
+    """Both residuals of every maneuver, the Rerun recordings of all flights and of the training curves,
+    ``metrics/adapt.json``, the report and the plots; returns the metrics."""
+    for m, r in result.maneuvers.items():
+        residual.save_weights(r.tl_td3, outputs.models / "adapt" / m, r.tl_td3_card)
+        residual.save_weights(r.scratch, outputs.models / "adapt_scratch" / m, r.scratch_card)
+    recording = outputs.recording
+    write_recording(recording, "adapt", [(f"{m}/{entity_name(name)}", run.table, run.describe(f"{m} {name}"))
+                                         for m, r in result.maneuvers.items() for name, run in r.runs.items()])
     curves = {f"{m}/{label}/{key}": ([c["timesteps"] for c in curve], [c[key] for c in curve])
-              for m, r in results.items() for label, curve in (("tl_td3", r["curve"]),
-                                                               ("td3_scratch", r["scratch_curve"]))
+              for m, r in result.maneuvers.items() for label, curve in (("tl_td3", r.curve),
+                                                                        ("td3_scratch", r.scratch_curve))
               for key in ("episode_reward", "q0")}
-    curves |= {f"{m}/tl_td3/evaluation_{key}": ([e["timesteps"] for e in r["evaluations"]],
-                                                [float(e[key]) for e in r["evaluations"]])
-               for m, r in results.items() for key in ("pqr_mse", "completed")}
+    curves |= {f"{m}/tl_td3/evaluation_{key}": ([e["timesteps"] for e in r.evaluations],
+                                                [float(e[key]) for e in r.evaluations])
+               for m, r in result.maneuvers.items() for key in ("pqr_mse", "completed")}
     write_curves(recording.with_name(recording.stem + "_training.rrd"), "adapt", curves, timeline="step")
-    metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
-                      for name, row in r["rows"].items()},
-                   "kept_actor_of_step": r["kept_actor_of_step"],
-                   "scratch_kept_actor_of_step": r["scratch_kept_actor_of_step"],
-                   "td3_scratch_learned": r["scratch_learned"]["learned"],
-                   "td3_scratch_summary": r["scratch_learned"]["summary"],
-                   "deviation": r["c_rl"]["deviation"], "c_rl": r["c_rl"]["c_rl"],
-                   "tl_td3_vs_tl_nominal": r["rows"]["tl_td3"]["pqr_mse"] / r["rows"]["tl_nominal_target"]["pqr_mse"],
-                   "change_sweep": {f"x{row['size']:g}": {
-                       "deviation": row["deviation"],
-                       **{name: {"completed": row[name]["completed"], "pqr_mse": row[name]["pqr_mse"]}
-                          for name in ("tl", "tl_td3")}} for row in r["change_sweep"]}}
-               for m, r in results.items()}
-    write_json(metrics, metrics_path)
-    write_reports(results, project, reports, plots)
+    metrics = result.metrics(recording)
+    write_json(metrics, outputs.metrics)
+    write_reports(result.maneuvers, project, outputs.reports, outputs.plots)
     return metrics

@@ -4,7 +4,7 @@ For every aircraft named (the source F-16, the F-16 target, any JSBSim jet): the
 maneuvers at the demo trims (completed, heading change, exit bank, altitude change); then, at the transfer demo's
 trim (750 ft/s, 15,000 ft), the source policy flown as it is (zero-shot), transfer-learned from that one demo, and
 trained from scratch on it, each with its PQR-MSE and completion: the transfer stage's own code
-(:func:`pilotcore.stages.tl.transfer_maneuver`) with the aircraft as target, on the demo trim only.
+(:func:`pilotcore.stages.tl.run_maneuver`) with the aircraft as target, on the demo trim only.
 ``pilot airframes`` writes the table (``reports/airframes.md``, ``.json``).
 """
 
@@ -22,8 +22,8 @@ from pilotcore.control.recording import record, write_recorded
 from pilotcore.data.demos import Limits
 from pilotcore.data.io import atomic_path
 from pilotcore.maneuvers.reference import demo_name, write_references
+from pilotcore.stages import tl
 from pilotcore.stages.project import ProjectParams
-from pilotcore.stages.tl import transfer_maneuver
 
 POLICIES = ("zero_shot", "tl", "scratch")
 
@@ -73,9 +73,8 @@ def transfer_rows(project: ProjectParams, aircraft: str, maneuver: str, source_m
     demo = write_recorded(flight, meta, work / "demos" / f"{demo_name(maneuver, *point)}.parquet",
                           _limits(project))
     write_references([demo], work / "references", project.references, _limits(project))
-    result = transfer_maneuver(target, maneuver, source_models / maneuver, work / "demos", work / "references",
-                               work / "models")
-    return {name: {k: result["rows"][name][k] for k in ("pqr_mse", "completed", "terminated_reason")}
+    result = tl.run_maneuver(target, maneuver, tl.TLInputs(source_models, work / "demos", work / "references"))
+    return {name: {k: result.rows[name][k] for k in ("pqr_mse", "completed", "terminated_reason")}
             for name in POLICIES}
 
 

@@ -1,4 +1,10 @@
-"""Stages ``cdagger`` and ``dagger``: the iterations per maneuver, resumable, with their data, models and reports."""
+"""Stages ``cdagger`` and ``dagger``: the iterations per maneuver, resumable, with their data, models and reports.
+
+:func:`run_maneuver` runs one maneuver's iterations and :func:`run` every maneuver's. Each iteration persists its
+data partition, model directory and recording as it finishes (under :class:`CDaggerInputs`' ``data``, ``models``
+and ``recordings``): that is what a killed stage resumes from, as other stages resume from their checkpoints.
+:func:`write` writes the stage's outputs: the handed-on model per maneuver, the metrics and the reports.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import hashlib
 import json
 import shutil
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +24,7 @@ import pyarrow.parquet as pq
 from pilotcore import hold, maneuvers
 from pilotcore.closure import code_hash
 from pilotcore.data.demos import demo_table
-from pilotcore.data.io import atomic_path, write_parquet
+from pilotcore.data.io import atomic_path, write_json, write_parquet
 from pilotcore.data.io import rollout_id as trim_id
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS
 from pilotcore.errors import ConfigError
@@ -32,9 +39,10 @@ from pilotcore.learn.cdagger import (
     expert_outside_stable,
     run_iteration,
 )
-from pilotcore.learn.policy import load_model, save_model
-from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, save_model
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path
 from pilotcore.record import write_recording
+from pilotcore.stages.project import ProjectParams
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -67,7 +75,7 @@ class Iterations:
     aggregate data, the parent model's weights hash. :meth:`step` runs iteration ``k`` (or takes it from disk
     when it already ran with the same inputs); the ``cdagger`` flow runs each step as a Prefect task."""
 
-    def __init__(self, project: Any, maneuver_id: str, bc_model: Path, lake: Path, references: Path,
+    def __init__(self, project: ProjectParams, maneuver_id: str, bc_model: Path, lake: Path, references: Path,
                  out_data: Path, out_models: Path, method: str, out_recordings: Path | None) -> None:
         if method not in METHODS:
             raise ValueError(f"method: unknown '{method}'; known: {', '.join(METHODS)}")
@@ -79,7 +87,7 @@ class Iterations:
         self.reference = load_reference(reference_path(Path(references), project.sweep.demo_trim, maneuver_id))
         self.data = load_rollouts(Path(lake), maneuver_id)
         grid = list(project.sweep.grid.points())
-        self.points = [(750.0, 15000.0), *[p for p in grid if p != (750.0, 15000.0)]]
+        self.points = [PAPER_TRIM, *[p for p in grid if p != PAPER_TRIM]]
         # Only C-DAgger's gain search uses X_stable; plain DAgger never tests it.
         outside = expert_outside_stable(self.settings, self.reference, self.maneuver, self.points) \
             if method == "cdagger" else []
@@ -156,15 +164,6 @@ class Iterations:
         self.parent = json.loads((saved / "card.json").read_text())["weights_sha256"]
         return record
 
-    def finish(self, history: list[dict[str, Any]]) -> dict[str, Any]:
-        """The selected iteration copied to ``models/<stage>/<maneuver>/``; the stage's result for the maneuver."""
-        final = select_final(history)
-        model, final_card = load_model(self._directory(final["iteration"]))
-        save_model(model, self.out_models / self.maneuver_id,
-                   {**final_card, "history_len": len(history), "selected_iteration": final["iteration"],
-                    "selection": "best grid completion, then lowest PQR-MSE at 750/15,000"})
-        return {"history": history, "final": final}
-
 
 Step = Callable[[Iterations, int, str], dict[str, Any]]
 """How one iteration is run: ``(iterations, k, key) -> record``; by default :meth:`Iterations.step`."""
@@ -174,17 +173,85 @@ def _direct(iterations: Iterations, k: int, key: str) -> dict[str, Any]:
     return iterations.step(k, key)
 
 
-def run_maneuver(project: Any, maneuver_id: str, bc_model: Path, lake: Path, references: Path, out_data: Path,
-                 out_models: Path, iterations: int | None = None, method: str = "cdagger",
-                 out_recordings: Path | None = None, run_step: Step = _direct) -> dict[str, Any]:
-    """All iterations for one maneuver; iterations already on disk with the same inputs are reused (resume).
+@dataclass(frozen=True)
+class CDaggerInputs:
+    """What the stage reads, and where each iteration is persisted as it finishes."""
 
-    ``out_recordings``: one Rerun file per iteration (``iter_<k>.rrd``, the rollouts that became data, lambda
-    on the timeline) under ``<out_recordings>/<maneuver>/``. ``run_step`` runs each iteration (the flow's
-    Prefect task); when it returns without running the step (a cached task), the iteration's files are read
-    (or, if they are gone, the iteration runs)."""
-    state = Iterations(project, maneuver_id, bc_model, lake, references, out_data, out_models, method,
-                       out_recordings)
+    bc_models: Path
+    """The bc stage's models, one directory per maneuver (``models/bc``)."""
+    lake: Path
+    """The sweep's Parquet lake (``data/sweep``)."""
+    references: Path
+    """The folder of references (``data/references``)."""
+    data: Path
+    """Each iteration's aggregated rollouts: ``<data>/iter=<k>/maneuver=<m>/`` (``data/cdagger``)."""
+    models: Path
+    """Each iteration's model: ``<models>/<maneuver>/iter_<k>`` (``models/cdagger``)."""
+    method: str = "cdagger"
+    """``cdagger`` (Algorithm 1) or ``dagger`` (the baseline)."""
+    recordings: Path | None = None
+    """One Rerun file per iteration and maneuver: ``<recordings>/<maneuver>/iter_<k>.rrd`` (None: none)."""
+
+
+@dataclass(frozen=True)
+class CDaggerOutputs:
+    """What the stage writes once every maneuver's iterations are done."""
+
+    models: Path
+    """The handed-on model of each maneuver goes to ``<models>/<maneuver>`` (beside its ``iter_<k>``)."""
+    metrics: Path
+    """The metrics JSON (``metrics/cdagger.json``)."""
+    reports: Path | None = None
+    """The folder of ``<method>.md`` and the envelope maps (None: no reports)."""
+
+
+_NOT_METRICS = ("search", "training", "completion_reasons", "envelope", "rollouts")
+"""The parts of an iteration's record that stay out of the metrics JSON (the reports and cards hold them)."""
+
+
+@dataclass(frozen=True)
+class CDaggerManeuver:
+    """One maneuver's iterations and the one handed on."""
+
+    history: list[dict[str, Any]]
+    """Per iteration (0: the BC policy alone) its record: the ``pilot eval`` fields at the reference trim, the
+    envelope coverage, the gain, lambda and the aggregate's size."""
+    final: dict[str, Any]
+    """The record of the iteration handed on (:func:`select_final`)."""
+    model: CompositeLSTMPolicy
+    """Its policy."""
+    card: dict[str, Any]
+    """Its model card, with the selection recorded."""
+
+    def metrics(self) -> dict[str, Any]:
+        """``bc``, ``it<k>`` and ``final``: each iteration's record without its bulky parts."""
+        rows = {f"it{h['iteration']}" if h["iteration"] else "bc": h for h in self.history}
+        return {name: {k: v for k, v in h.items() if k not in _NOT_METRICS}
+                for name, h in {**rows, "final": self.final}.items()}
+
+
+@dataclass(frozen=True)
+class CDaggerResult:
+    """The stage's result: every maneuver's :class:`CDaggerManeuver`."""
+
+    method: str
+    """``cdagger`` or ``dagger``."""
+    maneuvers: dict[str, CDaggerManeuver]
+    """By maneuver id, in the order of ``sweep.maneuvers``."""
+
+    def metrics(self) -> dict[str, Any]:
+        """``metrics/cdagger.json`` (or ``dagger.json``)."""
+        return {m: r.metrics() for m, r in self.maneuvers.items()}
+
+
+def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: CDaggerInputs, iterations: int | None = None,
+                 run_step: Step = _direct) -> CDaggerManeuver:
+    """All iterations for one maneuver (at most ``iterations``, default ``cdagger.iterations``); iterations already
+    on disk with the same inputs are reused (resume). ``run_step`` runs each iteration (the flow's Prefect task);
+    when it returns without running the step (a cached task), the iteration's files are read (or, if they are
+    gone, the iteration runs)."""
+    state = Iterations(project, maneuver_id, inputs.bc_models / maneuver_id, inputs.lake, inputs.references,
+                       inputs.data, inputs.models, inputs.method, inputs.recordings)
     history = [state.bc_record()]
     for k in range(1, (iterations or project.cdagger.iterations) + 1):
         key = state.key(k)
@@ -194,7 +261,28 @@ def run_maneuver(project: Any, maneuver_id: str, bc_model: Path, lake: Path, ref
         history.append(record)
         if record.get("converged"):
             break
-    return state.finish(history)
+    final = select_final(history)
+    model, card = load_model(inputs.models / maneuver_id / f"iter_{final['iteration']}")
+    card = {**card, "history_len": len(history), "selected_iteration": final["iteration"],
+            "selection": "best grid completion, then lowest PQR-MSE at 750/15,000"}
+    return CDaggerManeuver(history, final, model, card)
+
+
+def run(project: ProjectParams, inputs: CDaggerInputs) -> CDaggerResult:
+    """:func:`run_maneuver` for every maneuver in turn (the ``cdagger`` flow runs them side by side)."""
+    return CDaggerResult(inputs.method, {m: run_maneuver(project, m, inputs) for m in project.sweep.maneuvers})
+
+
+def write(project: ProjectParams, result: CDaggerResult, outputs: CDaggerOutputs) -> dict[str, Any]:
+    """The handed-on model of every maneuver, the metrics and (with ``outputs.reports``) the reports; returns the
+    metrics."""
+    for m, r in result.maneuvers.items():
+        save_model(r.model, outputs.models / m, r.card)
+    metrics = result.metrics()
+    write_json(metrics, outputs.metrics)
+    if outputs.reports is not None:
+        write_reports(result.maneuvers, result.method, outputs.reports)
+    return metrics
 
 
 def select_final(history: list[dict[str, Any]]) -> dict[str, Any]:
@@ -204,21 +292,16 @@ def select_final(history: list[dict[str, Any]]) -> dict[str, Any]:
     return max(history[1:] or history, key=lambda h: (h["completion_rate"], -h["pqr_mse"]))
 
 
-def write_reports(results: dict[str, dict[str, Any]], project: Any, method: str, reports: Any) -> None:
-    """Per maneuver (``results``: what :func:`run_maneuver` returned), the envelope map of BC beside the
-    selected iteration (``<method>_<maneuver>_envelope.png``) and the table of iterations (``<method>.md``),
-    the paper's numbers beside ours."""
-    from pathlib import Path
-
-
-    reports = Path(reports)
+def write_reports(results: dict[str, CDaggerManeuver], method: str, reports: Path) -> None:
+    """Per maneuver, the envelope map of BC beside the selected iteration (``<method>_<maneuver>_envelope.png``)
+    and the table of iterations (``<method>.md``), the paper's numbers beside ours."""
     name = "C-DAgger" if method == "cdagger" else "DAgger"
     lines = [f"# {name} on the source, learner alone at 750 ft/s / 15,000 ft (MSE rad²/s²)", "",
              "Grid: completion over the training trims; off-grid: over `evaluate.off_grid_trims` random trims of "
              "the envelope; perturbed: over `evaluate.perturbed_starts` perturbed starts at the demo trim. No "
              "rollout of the last two is ever trained on.", ""]
     for maneuver, result in results.items():
-        history, final = result["history"], result["final"]
+        history, final = result.history, result.final
         plot_envelope_comparison({"BC": history[0]["envelope"], f"{name} it{final['iteration']}": final["envelope"]},
                                  f"{maneuver}: BC vs {name}", reports / f"{method}_{maneuver}_envelope.png")
         lines += [f"## {maneuver}", "", "| policy | P | Q | R | PQR | paper PQR | completed | grid | off-grid |"

@@ -82,7 +82,13 @@ def summary(runs: dict[int, dict[str, Any]]) -> dict[str, Any]:
     return {"seeds": sorted(runs), "rows": rows, "held": held}
 
 
+def title(folder: Path) -> str:
+    """The page title of a profile's runs folder: ``reports/paper-profile`` -> "The paper profile over seeds"."""
+    return f"The {folder.name.removesuffix('-profile')} profile over seeds"
+
+
 def markdown(runs: dict[int, dict[str, Any]], title: str) -> str:
+    """``summary.md`` of a profile's runs (:func:`read_runs`) under the heading ``title`` (:func:`title`)."""
     found = summary(runs)
     n = len(found["seeds"])
     lines = [f"# {title}", "",

@@ -39,7 +39,9 @@ class GridConfig:
     """The trim grid of the sweep: every airspeed at every altitude (wings-level trims)."""
 
     vt_fps: tuple[float, ...] = (700.0, 750.0, 800.0)
+    """Trim airspeeds, ft/s, increasing."""
     h_ft: tuple[float, ...] = (15000.0,)
+    """Trim altitudes, ft, increasing; every airspeed is trimmed at each."""
 
     def validate(self, where: str) -> None:
         for name, values, lo, hi in (("vt_fps", self.vt_fps, 100.0, 2000.0), ("h_ft", self.h_ft, 0.0, 50000.0)):
@@ -61,10 +63,13 @@ class SweepConfig:
     """The NDI sweep: every demo maneuver replicated on the source at every grid trim."""
 
     grid: GridConfig = field(default_factory=GridConfig)
+    """The trims every maneuver is flown from (``sweep.grid``)."""
     maneuvers: tuple[str, ...] = ("split_s", "chandelle")
+    """Ids of the maneuvers flown (keys of :data:`pilotcore.maneuvers.MANEUVERS`)."""
     demo_vt_fps: float = 750.0
-    """The demonstration whose references are replicated (by trim): the transfer demo."""
+    """Airspeed of the demonstration whose references are replicated (by trim): the transfer demo, ft/s."""
     demo_h_ft: float = 15000.0
+    """Altitude of the transfer demo, ft."""
     chunks: int = 2
     """Rollout tasks per maneuver (grid points split evenly), fanned out by the task runner."""
     task_runner: str = "threads"
@@ -100,17 +105,29 @@ class ProjectParams:
     fleet: Fleet
     """Every named aircraft as concrete parameters."""
     sim: SimConfig
+    """``sim``: the source simulation's integration step."""
     sweep: SweepConfig
+    """``sweep``: the NDI sweep over the trim grid."""
     bench: BenchConfig
+    """``bench``: the simulator benchmark's batch sizes and timing budget."""
     demos: DemosConfig
+    """``demos``: the demonstrations the synthetic pilot flies."""
     references: ReferenceConfig
+    """``references``: how the P, Q, R and throttle references are extracted from the demos."""
     ndi: NDIConfig
+    """``ndi``: the NDI expert's gains."""
     evaluate: RolloutConfig
+    """``evaluate``: sampling, termination and the envelope every policy is judged over."""
     bc: BCConfig
+    """``bc``: behaviour cloning."""
     cdagger: CDaggerConfig
+    """``cdagger``: Confidence-DAgger and the plain DAgger baseline."""
     tl: TransferConfig
+    """``tl``: transfer learning to the target."""
     adapt: AdaptConfig
+    """``adapt``: residual TD3 on the updated target."""
     path: str
+    """The file the parameters were read from (the profile's overlay, when one was given)."""
 
 
 def read_yaml(path: Path) -> Mapping[str, Any]:

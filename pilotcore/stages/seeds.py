@@ -1,17 +1,24 @@
 """Results over seeds: every PQR-MSE as mean, min and max, every completion as the fraction of seeds in which it
 holds, and the claims of the README checked in each seed (``pilot seeds``, ``make seeds``).
 
-Input: seed -> {stage: that seed's metrics JSON} (``flows.experiments.seed_metrics``).
+Input: seed -> {stage: that seed's metrics JSON} (``flows.experiments.seed_metrics``). ``reports/seeds.json``
+(:func:`payload`) keeps, beside the aggregate, each seed's numbers that the tables read (:func:`flatten`), so
+``reports/seeds.md`` and the README's ``seeds`` block are generated from that file alone
+(:func:`report_markdown`, :func:`seeds_markdown_from_json`), without the seeds' experiments.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from pilotcore.data.io import atomic_path, write_json
+from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate import paper
+from pilotcore.stages.report import fill_block
 
 Runs = dict[int, dict[str, Any]]
 ROWS = {"bc": ("bc",), "cdagger": ("final",), "dagger": ("final",), "tl": ("zero_shot", "scratch", "tl"),
@@ -19,6 +26,11 @@ ROWS = {"bc": ("bc",), "cdagger": ("final",), "dagger": ("final",), "tl": ("zero
 """The evaluation records aggregated per stage (C-DAgger and DAgger: the iteration each handed on)."""
 KEYS = ("pqr_mse", "completed", "completion_rate", "off_grid_completion_rate", "perturbed_completion_rate")
 MARGIN_SETS = ("grid", "off_grid", "perturbed")
+RECORD_KEYS = (*KEYS, "margins", *(f"{where}.margin_min" for where in MARGIN_SETS))
+"""What the aggregate, the claims and the tables read of each evaluation record of :data:`ROWS` (dotted: below a
+key); the per-seed numbers of ``reports/seeds.json`` keep exactly these."""
+MANEUVER_KEYS = {"adapt": ("tl_td3_vs_tl_nominal",)}
+"""What the claims read of a stage's maneuver record outside its evaluation records."""
 
 
 def _get(metrics: dict[str, Any], path: str) -> Any:
@@ -244,3 +256,121 @@ def rounding_table(runs: Runs, other: Runs, kernels: str) -> list[str]:
                                  f"{'yes' if here['completed'] else 'no'} / {'yes' if there['completed'] else 'no'} "
                                  f"/ {sum(map(bool, done))} of {len(done)} | {_rate(here)} / {_rate(there)} |")
     return lines
+
+
+def _leaves(value: Any, name: str) -> Iterator[tuple[str, Any]]:
+    """(name, value) of every value below ``value``, names dotted below ``name``; None is no value, an empty
+    mapping a value."""
+    if isinstance(value, dict) and value:
+        for key, inner in value.items():
+            yield from _leaves(inner, f"{name}.{key}")
+    elif value is not None:
+        yield name, value
+
+
+def flatten(run: dict[str, Any]) -> dict[str, Any]:
+    """One seed's numbers that :func:`aggregate`, :func:`seeds_markdown` and :func:`rounding_table` read, as
+    ``stage/maneuver/row/key`` -> value (a mapping below a key dotted: ``cdagger/split_s/final/margins.heading_deg``;
+    maneuver-level values ``stage/maneuver/key``)."""
+    flat: dict[str, Any] = {}
+    for stage, rows in ROWS.items():
+        for maneuver, record in (run.get(stage) or {}).items():
+            for row in rows:
+                for key in RECORD_KEYS:
+                    flat.update(_leaves(_get(record, f"{row}.{key}"), f"{stage}/{maneuver}/{row}/{key}"))
+            for key in MANEUVER_KEYS.get(stage, ()):
+                flat.update(_leaves(_get(record, key), f"{stage}/{maneuver}/{key}"))
+    return flat
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """The nested stage -> metrics of :func:`flatten`'s output (only the values it kept)."""
+    run: dict[str, Any] = {}
+    for name, value in flat.items():
+        *heads, last = name.split("/")
+        *parents, key = [*heads, *last.split(".")]
+        node = run
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[key] = value
+    return run
+
+
+def per_seed(runs: Runs) -> dict[str, dict[str, Any]]:
+    """seed (as a JSON key) -> :func:`flatten` of its metrics."""
+    return {str(seed): flatten(run) for seed, run in runs.items()}
+
+
+def runs_from_json(payload: Mapping[str, Any], key: str = "per_seed") -> Runs:
+    """seed -> metrics (what :func:`flatten` kept) from ``reports/seeds.json``, in the order of its ``seeds``
+    (``key``: ``per_seed_kernels`` for the run on other kernels)."""
+    if key not in payload:
+        raise PilotcoreError(f"seeds JSON: no '{key}' (written by an older `pilot seeds`; run "
+                             "`pilot seeds --report-only` again)")
+    found, seeds = payload[key], [str(s) for s in payload.get("seeds", [])]
+    order = seeds if set(seeds) == set(found) else sorted(found, key=int)  # the aggregate's order of the seeds
+    return {int(seed): unflatten(found[seed]) for seed in order}
+
+
+def payload(wanted: list[int], commit: str, runs: Runs, ran: list[dict[str, Any]], *, date: str,
+            machine: Mapping[str, Any], kernels: str = "", other: Runs | None = None) -> dict[str, Any]:
+    """``reports/seeds.json``: the seeds, the commit they ran on, this call's runs (``ran``), the aggregate, each
+    seed's numbers (``per_seed``), and what the page's header names: the date, the machine (``cpu``, ``cores``,
+    ``mode`` of ``pilotcore.kernels.describe``) and the other kernels' runs of the first seed (``other``)."""
+    out: dict[str, Any] = {"seeds": list(wanted), "commit": commit, "runs": ran, "aggregate": aggregate(runs),
+                           "per_seed": per_seed(runs), "date": date, "kernels": kernels,
+                           "machine": {key: machine[key] for key in ("cpu", "cores", "mode")}}
+    if kernels:
+        out["per_seed_kernels"] = per_seed(other or {})
+    return out
+
+
+def seeds_markdown_from_json(data: Mapping[str, Any], claims_only: bool = False) -> str:
+    """:func:`seeds_markdown` of the seeds in ``reports/seeds.json`` (``claims_only``: the README's block)."""
+    return seeds_markdown(runs_from_json(data), claims_only)
+
+
+def body_markdown(data: Mapping[str, Any]) -> str:
+    """The tables of ``reports/seeds.md`` (below its header) from ``reports/seeds.json``: every seed, and the
+    first seed on the other kernels beside the seeds where they ran."""
+    runs = runs_from_json(data)
+    text = seeds_markdown(runs)
+    kernels = data.get("kernels", "")
+    if kernels:
+        text += "\n".join(["", f"Seed {data['seeds'][0]} again on {kernels} kernels (every stage re-run; what a "
+                           "change of CPU moves, beside what a change of seed moves):", "",
+                           *rounding_table(runs, runs_from_json(data, "per_seed_kernels"), kernels), ""])
+    return text
+
+
+def header_lines(data: Mapping[str, Any]) -> list[str]:
+    """The title and the sentence of ``reports/seeds.md`` saying which command, commit, machine and kernels."""
+    machine, kernels = data["machine"], data.get("kernels", "")
+    seeds = ",".join(str(s) for s in data["seeds"])
+    walls = "; ".join(f"{r['experiment']} {r['wall_s'] / 60:.1f} min" for r in data.get("runs", []) if r["ran"])
+    return [f"# Results over seeds ({data['date']})", "",
+            f"`pilot seeds --seeds {seeds}{f' --kernels {kernels}' if kernels else ''}` (`make seeds`): the "
+            f"experiments `seed-<n>` of commit {data['commit'][:10]}, on {machine['cpu']}, {machine['cores']} cores, "
+            f"{machine['mode']} kernels" + (f"; runs this time: {walls}" if walls else "") + ". "
+            + ("The portable kernels give these numbers on any x86-64 CPU with AVX2, Intel or AMD."
+               if machine["mode"] == "portable" else
+               "Native kernels: the numbers hold for this CPU type; another CPU rounds differently."), ""]
+
+
+def report_markdown(data: Mapping[str, Any]) -> str:
+    """``reports/seeds.md`` from ``reports/seeds.json`` alone."""
+    return "\n".join([*header_lines(data), body_markdown(data)])
+
+
+def write_report(data: Mapping[str, Any], out: Path, page: Path | None = None) -> str:
+    """``out`` (:func:`report_markdown`), the JSON beside it and, when given, the ``seeds`` block of ``page`` (the
+    claims), each atomically; a page without the block is refused before anything is written. Returns the tables."""
+    page_text = None if page is None else fill_block(page.read_text(), seeds_markdown_from_json(data, True), "seeds",
+                                                     page)
+    with atomic_path(out) as tmp:
+        tmp.write_text(report_markdown(data))
+    write_json(data, out.with_suffix(".json"))
+    if page is not None and page_text is not None:
+        with atomic_path(page) as tmp:
+            tmp.write_text(page_text)
+    return body_markdown(data)

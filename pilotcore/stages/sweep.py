@@ -1,10 +1,10 @@
 """Step 0 of the paper: the NDI expert replicates each demonstration on the source over the trim grid.
 
-``run_chunk`` flies one batch of trims for one maneuver (pure computation; the Prefect flow fans chunks
-out); ``write_lake`` writes the completed rollouts as a partitioned Parquet lake
-(``maneuver=<m>/vt=<v>/h=<h>/part-0.parquet``), atomically as a whole, plus metrics, a report and the
-Rerun recording. Rollouts that terminate, depart or miss the maneuver's criterion never enter the lake; they
-are listed with their reason in ``metrics/sweep.json``.
+:func:`run_chunk` flies one batch of trims for one maneuver (pure computation; the Prefect flow fans chunks
+out, :func:`collect` gathers them) and :func:`run` flies every chunk in turn; :func:`write` writes the completed
+rollouts as a partitioned Parquet lake (``maneuver=<m>/vt=<v>/h=<h>/part-0.parquet``), atomically as a whole,
+plus metrics, a report and the Rerun recording. Rollouts that terminate, depart or miss the maneuver's criterion
+never enter the lake; they are listed with their reason in ``metrics/sweep.json``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pilotcore.data.io import atomic_path, read_metadata, rollout_id, write_json
 from pilotcore.data.schema import OBSERVATION_COLUMNS, UNITS
 from pilotcore.evaluate.rollout import ROLLOUT_EXTRA_COLUMNS, NDIPolicy, Rollout, fly_reference
 from pilotcore.learn import checkpoint
-from pilotcore.maneuvers.reference import PAPER_TRIM, reference_path
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path
 from pilotcore.record import write_recording
 from pilotcore.stages.project import ProjectParams, source_params
 
@@ -38,9 +38,56 @@ ROLLOUT_COLUMNS: tuple[str, ...] = (*OBSERVATION_COLUMNS, *ROLLOUT_EXTRA_COLUMNS
 
 
 @dataclass(frozen=True)
+class SweepInputs:
+    """What the stage reads."""
+
+    references: Path
+    """The folder of references (``data/references``), the demo trim's per maneuver."""
+
+
+@dataclass(frozen=True)
+class SweepOutputs:
+    """What the stage writes."""
+
+    lake: Path
+    """The Parquet lake (``data/sweep``), replaced as a whole."""
+    metrics: Path
+    """The metrics JSON (``metrics/sweep.json``)."""
+    report: Path
+    """The markdown table of PQR-MSE over the grid (``reports/sweep.md``)."""
+    recording: Path
+    """The Rerun recording of every rollout (``recordings/sweep.rrd``)."""
+
+
+@dataclass(frozen=True)
 class Chunk:
+    """One batch of the sweep's work: trims of one maneuver flown side by side."""
+
     maneuver: str
+    """The maneuver id."""
     points: tuple[tuple[float, float], ...]
+    """The trims (vt ft/s, h ft)."""
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The stage's result: every maneuver's rollouts over the grid."""
+
+    rollouts: dict[str, list[Rollout]]
+    """By maneuver id, each maneuver's rollouts sorted by (vt, h); those that did not complete included."""
+    reference_demos: dict[str, Any]
+    """By maneuver id, the demonstration its reference came from (the reference's ``demo`` metadata)."""
+
+    def metrics(self) -> dict[str, Any]:
+        """``metrics/sweep.json``: per maneuver the trims, completions, PQR-MSE spread, samples, the reference
+        trim's flight and the excluded rollouts with their reason."""
+        return {m: _summary(m, rs) for m, rs in self.rollouts.items()}
+
+
+def references(project: ProjectParams, inputs: SweepInputs) -> dict[str, FloatArray]:
+    """The demo trim's reference of every maneuver."""
+    return {m: load_reference(reference_path(inputs.references, project.sweep.demo_trim, m))
+            for m in project.sweep.maneuvers}
 
 
 def chunks(project: ProjectParams) -> list[Chunk]:
@@ -101,6 +148,30 @@ def load_chunk(path: Path) -> list[Rollout] | None:
                         m["completed"], tuple(m["completion_reasons"]), m["metrics"]) for i, m in enumerate(meta)]
 
 
+def collect(project: ProjectParams, inputs: SweepInputs, work: list[Chunk],
+            flown: dict[int, list[Rollout]]) -> SweepResult:
+    """The stage's result from the rollouts of every chunk of ``work`` (``flown`` by its index in ``work``)."""
+    rollouts: dict[str, list[Rollout]] = {m: [] for m in project.sweep.maneuvers}
+    for i, chunk in enumerate(work):
+        rollouts[chunk.maneuver] += flown[i]
+    for flights in rollouts.values():
+        flights.sort(key=lambda r: (r.vt_fps, r.h_ft))
+    return SweepResult(rollouts, reference_demos(project, inputs, list(rollouts)))
+
+
+def reference_demos(project: ProjectParams, inputs: SweepInputs, maneuver_ids: list[str]) -> dict[str, Any]:
+    """By maneuver, the demonstration its reference came from (recorded in every file of the lake)."""
+    return {m: read_metadata(reference_path(inputs.references, project.sweep.demo_trim, m)).get("demo")
+            for m in maneuver_ids}
+
+
+def run(project: ProjectParams, inputs: SweepInputs) -> SweepResult:
+    """Every chunk flown in turn (the ``sweep`` flow fans them out)."""
+    loaded = references(project, inputs)
+    work = chunks(project)
+    return collect(project, inputs, work, {i: run_chunk(project, c, loaded[c.maneuver]) for i, c in enumerate(work)})
+
+
 def _partition(out_dir: Path, maneuver: str, vt: float, h: float) -> Path:
     return out_dir / f"maneuver={maneuver}" / f"vt={vt:g}" / f"h={h:g}" / "part-0.parquet"
 
@@ -145,13 +216,13 @@ def report_markdown(results: dict[str, list[Rollout]]) -> str:
     return "\n".join(lines)
 
 
-def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_dir: Path, metrics_path: Path,
-               report_path: Path, recording_path: Path, references_dir: Path) -> dict[str, Any]:
-    """Write the lake (atomically, as a whole directory), metrics, report and recording; returns metrics."""
+def write(project: ProjectParams, result: SweepResult, outputs: SweepOutputs) -> dict[str, Any]:
+    """Write the lake (atomically, as a whole directory), metrics, report and recording; returns the metrics."""
+    out_dir = outputs.lake
     staging = out_dir.with_name(f".tmp-{out_dir.name}-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        _write_partitions(project, results, staging, references_dir)
+        _write_partitions(project, result, staging)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)  # a failed write (disk full, ...) leaves no half lake
         raise
@@ -159,27 +230,25 @@ def write_lake(project: ProjectParams, results: dict[str, list[Rollout]], out_di
         shutil.rmtree(out_dir)
     staging.mkdir(parents=True, exist_ok=True)
     os.replace(staging, out_dir)
-    metrics = {m: _summary(m, rs) for m, rs in results.items()}
-    write_json(metrics, metrics_path)
-    with atomic_path(report_path) as tmp:
-        tmp.write_text(report_markdown(results))
-    write_recording(recording_path, "sweep", (
-        (r.rollout_id, r.table, _info(m, r)) for m, rs in results.items() for r in rs))
+    metrics = result.metrics()
+    write_json(metrics, outputs.metrics)
+    with atomic_path(outputs.report) as tmp:
+        tmp.write_text(report_markdown(result.rollouts))
+    write_recording(outputs.recording, "sweep", (
+        (r.rollout_id, r.table, _info(m, r)) for m, rs in result.rollouts.items() for r in rs))
     return metrics
 
 
-def _write_partitions(project: ProjectParams, results: dict[str, list[Rollout]], staging: Path,
-                      references_dir: Path) -> None:
+def _write_partitions(project: ProjectParams, result: SweepResult, staging: Path) -> None:
     params = source_params(project)
-    for maneuver, rollouts in results.items():
-        reference_meta = read_metadata(reference_path(references_dir, project.sweep.demo_trim, maneuver))
+    for maneuver, rollouts in result.rollouts.items():
         for r in rollouts:
             if not r.completed:
                 continue
             write_parquet(_table(r), _partition(staging, maneuver, r.vt_fps, r.h_ft), {
                 "maneuver": maneuver, "aircraft": params.name, "aircraft_params_hash": params.content_hash(),
                 "trim": {"vt_fps": r.vt_fps, "h_ft": r.h_ft}, "producer": "ndi",
-                "producer_version": __version__, "reference": reference_meta.get("demo"),
+                "producer_version": __version__, "reference": result.reference_demos[maneuver],
                 "params": {"ndi": project.ndi.__dict__, "evaluate": project.evaluate.__dict__,
                            "dt_s": project.sim.dt_s},
                 "metrics": r.metrics, "units": UNITS,

@@ -1,8 +1,15 @@
-"""Stage ``tl``: transfer learning to the target from one demonstration, with the comparisons a user needs."""
+"""Stage ``tl``: transfer learning to the target from one demonstration, with the comparisons a user needs.
+
+:func:`run_maneuver` fine-tunes and flies one maneuver (TL, zero-shot and from scratch; on the target, its other
+demo trims and the weight sweep), :func:`run` every maneuver in turn; neither writes. :func:`write` writes the
+two models per maneuver, ``metrics/tl.json``, the report and figures, and one Rerun recording of every flight.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,38 +26,111 @@ from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
 from pilotcore.evaluate.figures import plot_trajectories
-from pilotcore.evaluate.rollout import WindowPolicyController, eval_record, fly_point
+from pilotcore.evaluate.rollout import Rollout, WindowPolicyController, eval_record, fly_point
 from pilotcore.learn.bc import TorchPolicy, fit, normaliser
 from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, parameter_counts, save_model
-from pilotcore.learn.transfer import TransferConfig, demo_windows, file_sha256, fine_tune, trainable_names
+from pilotcore.learn.transfer import demo_windows, file_sha256, fine_tune, trainable_names
+from pilotcore.maneuvers import Maneuver
 from pilotcore.maneuvers.reference import demo_name, load_reference
 from pilotcore.record import entity_name, write_recording
+from pilotcore.stages.project import ProjectParams
 
 FloatArray = npt.NDArray[np.float64]
 
 
-def _evaluate(aircraft: Any, model: CompositeLSTMPolicy, reference: FloatArray, maneuver: Any, project: Any,
-              point: tuple[float, float]) -> Any:
+@dataclass(frozen=True)
+class TLInputs:
+    """What the stage reads."""
 
+    source_models: Path
+    """The source policies, one directory per maneuver (``models/<tl.source_stage>``)."""
+    demos: Path
+    """The target's demonstrations (``datasets/demos``); the one at the demo trim is fitted."""
+    references: Path
+    """The folder of references (``data/references``)."""
+
+
+@dataclass(frozen=True)
+class TLOutputs:
+    """What the stage writes."""
+
+    models: Path
+    """``<models>/tl/<maneuver>`` and ``<models>/tl_scratch/<maneuver>`` go here."""
+    metrics: Path
+    """The metrics JSON (``metrics/tl.json``)."""
+    recording: Path
+    """The Rerun recording of every flight (``recordings/tl.rrd``)."""
+    reports: Path
+    """The folder of ``tl.md`` and the trajectory figures (``reports/tl``)."""
+
+
+@dataclass(frozen=True)
+class TLManeuver:
+    """One maneuver's transfer: the two policies trained on the demo and every flight of the comparisons."""
+
+    tl: CompositeLSTMPolicy
+    """The source policy fine-tuned on the demo (LSTMs frozen)."""
+    tl_card: dict[str, Any]
+    """Its model card (the metrics are added on writing)."""
+    scratch: CompositeLSTMPolicy
+    """The same architecture trained from scratch on the demo."""
+    scratch_card: dict[str, Any]
+    """Its model card."""
+    rows: dict[str, dict[str, Any]]
+    """``pilot eval`` fields on the target at the demo trim per policy (``zero_shot``, ``scratch``, ``tl``),
+    zero-shot's and TL's with their envelope coverage."""
+    generalisation: list[dict[str, Any]]
+    """Zero-shot and TL at the other trims of the demonstrations, each with its own demo's reference."""
+    weight_sweep: list[dict[str, Any]]
+    """TL on heavier targets: ``weight_increase`` (fraction), ``weight_lbf`` and the ``pilot eval`` fields."""
+    summary: dict[str, Any]
+    """Parameter counts, the demo (path, SHA-256, samples, trim) and the epochs (and seconds) of both fits."""
+    runs: dict[str, Rollout]
+    """Every flight by name, for the recording and the figures."""
+    demo_observations: FloatArray
+    """The fitted demonstration's 18 observation columns."""
+
+    def metrics(self, recording: Path) -> dict[str, Any]:
+        """This maneuver's part of ``metrics/tl.json``."""
+        return {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
+                   for name, row in self.rows.items()},
+                "summary": {k: v for k, v in self.summary.items() if k != "demo"}
+                | {"demo_sha256": self.summary["demo"]["sha256"]},
+                "weight_sweep": {f"{100 * w['weight_increase']:g}pct": {
+                    "completed": w["completed"], "pqr_mse": w["pqr_mse"], "weight_lbf": w["weight_lbf"]}
+                    for w in self.weight_sweep},
+                "other_trims": {f"{g['policy']}_{g['vt_fps']:g}_{g['h_ft']:g}": {
+                    "completed": g["completed"], "pqr_mse": g["pqr_mse"]} for g in self.generalisation}}
+
+
+@dataclass(frozen=True)
+class TLResult:
+    """The stage's result: every maneuver's :class:`TLManeuver`."""
+
+    maneuvers: dict[str, TLManeuver]
+    """By maneuver id, in the order of ``sweep.maneuvers``."""
+
+    def metrics(self, recording: Path) -> dict[str, Any]:
+        """``metrics/tl.json`` (no wall-clock figure: those go to the stage's log)."""
+        return dict(without_wall_clock({m: r.metrics(recording) for m, r in self.maneuvers.items()}))
+
+
+def _evaluate(aircraft: Any, model: CompositeLSTMPolicy, reference: FloatArray, maneuver: Maneuver,
+              project: ProjectParams, point: tuple[float, float]) -> Rollout:
     controller = WindowPolicyController(TorchPolicy(model), project.evaluate.sample_dt_s)
     return fly_point(aircraft, controller, reference, maneuver, project.evaluate, point)
 
 
-def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos: Path, references: Path,
-                      models: Path) -> dict[str, Any]:
-    """TL, zero-shot and from-scratch for one maneuver; flown on the target, the updated target and the weight
-    sweep. Returns metrics (``rows``) and the rollouts to record and plot."""
-    import dataclasses
-
-
-    config: TransferConfig = project.tl
-    maneuver = maneuvers.get(maneuver_id)
-    limits = Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
-    point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
-    demo_path = demos / f"{demo_name(maneuver_id, *point)}.parquet"
-    observations, _ = read_demo(demo_path, limits)
-    reference = load_reference(references / demo_path.name)
+def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> TLManeuver:
+    """TL, zero-shot and from scratch for one maneuver, flown on the target at the demo trim, over its envelope,
+    at the other demo trims and on heavier targets."""
+    config, point = project.tl, project.sweep.demo_trim
+    source_model = inputs.source_models / maneuver_id
+    demo_path = inputs.demos / f"{demo_name(maneuver_id, *point)}.parquet"
+    observations, _ = read_demo(demo_path, Limits(sample_dt_s=project.demos.sample_dt_s,
+                                                  min_samples=project.demos.min_samples))
+    reference = load_reference(inputs.references / demo_path.name)
     source, source_card = load_model(source_model)
     train, validation = demo_windows(observations, source.arch.window, config.validation_fraction)
 
@@ -76,61 +156,80 @@ def transfer_maneuver(project: Any, maneuver_id: str, source_model: Path, demos:
     scratch_training = fit(scratch, train, validation, scratch_config, label=f"tl-scratch {maneuver_id}")
     scratch.eval()
 
-    target = make_aircraft("target", project.fleet)
-    runs = {name: _evaluate(target, m, reference, maneuver, project, point)
-            for name, m in (("zero_shot", source), ("scratch", scratch), ("tl", tl))}
-    rows = {name: eval_record(r, maneuver_id, "target", name, "") for name, r in runs.items()}
-    grid = list(project.sweep.grid.points())
-    for name, m in (("zero_shot", source), ("tl", tl)):  # over the envelope: the grid and the off-grid trims
-        controller = WindowPolicyController(TorchPolicy(m), project.evaluate.sample_dt_s)
-        rows[name] |= coverage_record(fly_sets(target, controller, reference, maneuver, project.evaluate, grid,
-                                               point, perturbed=False))
+    runs: dict[str, Rollout] = {}
+    rows, generalisation = _comparisons(project, maneuver_id, {"zero_shot": source, "scratch": scratch, "tl": tl},
+                                        reference, inputs, demo_path, runs)
+    sweep = _weight_sweep(project, maneuver_id, tl, reference, runs)
 
-    generalisation = []
-    for other in sorted(demos.glob(f"{maneuver_id}_vt*.parquet")):
-        if other.name == demo_path.name:
-            continue
-        obs, _ = read_demo(other, limits)
-        at = (float(round(obs[0, ObsIndex.VT_FPS])), float(round(obs[0, ObsIndex.H_FT] / 100.0) * 100.0))
-        ref = load_reference(references / other.name)
-        for name, m in (("zero_shot", source), ("tl", tl)):
-            run = _evaluate(target, m, ref, maneuver, project, at)
-            runs[f"{name}@{at[0]:g}/{at[1]:g}"] = run
-            generalisation.append(eval_record(run, maneuver_id, "target", name, ""))
-
-    base_params = project.fleet.targets["target"]
-    base_mass, gross = model_mass_balance(base_params.model), gross_weight_lbf(base_params, *point)
-    sweep = []  # the updated target of params.yaml is +20 % here; the adapt stage flies it by name
-    for fraction in config.weight_sweep:
-        heavy = JSBSimAircraft(heavier(base_params, fraction, gross, base_mass))
-        run = _evaluate(heavy, tl, reference, maneuver, project, point)
-        runs[f"tl_weight+{100 * fraction:g}%"] = run
-        sweep.append({"weight_increase": fraction, "weight_lbf": gross * (1.0 + fraction),
-                      **eval_record(run, maneuver_id, f"target+{100 * fraction:g}% weight", "tl", "")})
-
-    save_model(tl, models / "tl" / maneuver_id, {**card, "metrics": rows["tl"]})
-    save_model(scratch, models / "tl_scratch" / maneuver_id,
-               {"stage": "tl_scratch", "maneuver": maneuver_id, "demo": demo, "counts": parameter_counts(scratch),
-                "normalisation": {"feature_min": lo.tolist(), "feature_span": span.tolist()},
-                "params": dataclasses.asdict(scratch_config), "training": scratch_training,
-                "metrics": rows["scratch"]})
+    scratch_card = {"stage": "tl_scratch", "maneuver": maneuver_id, "demo": demo,
+                    "counts": parameter_counts(scratch),
+                    "normalisation": {"feature_min": lo.tolist(), "feature_span": span.tolist()},
+                    "params": dataclasses.asdict(scratch_config), "training": scratch_training}
     print(f"[tl {maneuver_id}] fine-tuned in {training['train_seconds']:.1f} s, from scratch in "
           f"{scratch_training['train_seconds']:.1f} s", file=sys.stderr, flush=True)
     summary = {"counts": counts, "demo": demo, "fine_tune_seconds": training["train_seconds"],
                "fine_tune_epochs": training["epochs_run"], "scratch_seconds": scratch_training["train_seconds"],
                "scratch_epochs": scratch_training["epochs_run"]}
-    return {"rows": rows, "generalisation": generalisation, "weight_sweep": sweep, "summary": summary,
-            "runs": runs, "demo_observations": observations}
+    return TLManeuver(tl, card, scratch, scratch_card, rows, generalisation, sweep, summary, runs, observations)
 
 
-def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
+def _comparisons(project: ProjectParams, maneuver_id: str, policies: dict[str, CompositeLSTMPolicy],
+                 reference: FloatArray, inputs: TLInputs, demo_path: Path, runs: dict[str, Rollout]
+                 ) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
+    """Every policy on the target at the demo trim, zero-shot and TL also over the envelope and at the other demo
+    trims (each with its own demo's reference): the rows and the generalisation records; the flights go into
+    ``runs``."""
+    maneuver = maneuvers.get(maneuver_id)
+    point = project.sweep.demo_trim
+    target = make_aircraft("target", project.fleet)
+    runs |= {name: _evaluate(target, m, reference, maneuver, project, point) for name, m in policies.items()}
+    rows = {name: eval_record(r, maneuver_id, "target", name, "") for name, r in runs.items()}
+    grid = list(project.sweep.grid.points())
+    compared = (("zero_shot", policies["zero_shot"]), ("tl", policies["tl"]))
+    for name, m in compared:  # over the envelope: the grid and the off-grid trims
+        controller = WindowPolicyController(TorchPolicy(m), project.evaluate.sample_dt_s)
+        rows[name] |= coverage_record(fly_sets(target, controller, reference, maneuver, project.evaluate, grid,
+                                               point, perturbed=False))
+    limits = Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
+    generalisation = []
+    for other in sorted(inputs.demos.glob(f"{maneuver_id}_vt*.parquet")):
+        if other.name == demo_path.name:
+            continue
+        obs, _ = read_demo(other, limits)
+        at = (float(round(obs[0, ObsIndex.VT_FPS])), float(round(obs[0, ObsIndex.H_FT] / 100.0) * 100.0))
+        ref = load_reference(inputs.references / other.name)
+        for name, m in compared:
+            run = _evaluate(target, m, ref, maneuver, project, at)
+            runs[f"{name}@{at[0]:g}/{at[1]:g}"] = run
+            generalisation.append(eval_record(run, maneuver_id, "target", name, ""))
+    return rows, generalisation
+
+
+def _weight_sweep(project: ProjectParams, maneuver_id: str, tl: CompositeLSTMPolicy, reference: FloatArray,
+                  runs: dict[str, Rollout]) -> list[dict[str, Any]]:
+    """TL on the target made heavier by each ``tl.weight_sweep`` fraction (inertias scaled alike); the flights go
+    into ``runs``. The updated target of params.yaml is +20 % here; the adapt stage flies it by name."""
+    maneuver, point = maneuvers.get(maneuver_id), project.sweep.demo_trim
+    base_params = project.fleet.targets["target"]
+    base_mass, gross = model_mass_balance(base_params.model), gross_weight_lbf(base_params, *point)
+    sweep = []
+    for fraction in project.tl.weight_sweep:
+        heavy = JSBSimAircraft(heavier(base_params, fraction, gross, base_mass))
+        run = _evaluate(heavy, tl, reference, maneuver, project, point)
+        runs[f"tl_weight+{100 * fraction:g}%"] = run
+        sweep.append({"weight_increase": fraction, "weight_lbf": gross * (1.0 + fraction),
+                      **eval_record(run, maneuver_id, f"target+{100 * fraction:g}% weight", "tl", "")})
+    return sweep
+
+
+def write_reports(results: dict[str, TLManeuver], reports: Path) -> None:
     """``tl.md`` (the paper's TL table beside ours, the comparisons, the weight sweep) and per maneuver the
     3D trajectories on the target and on the updated target."""
 
     lines = ["# Transfer learning to the target (JSBSim F-16) from one demonstration", "",
              "PQR-MSE in rad²/s² at the demo's trim (750 ft/s, 15,000 ft) unless stated.", ""]
     for maneuver, result in results.items():
-        rows, s = result["rows"], result["summary"]
+        rows, s = result.rows, result.summary
         published = paper.TRANSFER[maneuver]
         lines += [f"## {maneuver}", "",
                   f"Fine-tuned {s['counts']['trainable']:,} of {s['counts']['total']:,} parameters "
@@ -151,18 +250,18 @@ def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
         lines += ["", "Other target trims of the dataset (each with its own demo's reference):", "",
                   "| policy | trim | PQR | completed |", "|---|---|---|---|"]
         lines += [f"| {g['policy']} | {g['vt_fps']:g}/{g['h_ft']:g} | {g['pqr_mse']:.4g} | "
-                  f"{'yes' if g['completed'] else 'no'} |" for g in result["generalisation"]]
+                  f"{'yes' if g['completed'] else 'no'} |" for g in result.generalisation]
         lines += ["", "TL policy vs weight increase (inertias scaled alike):", "",
                   "| weight increase | weight lbf | PQR | completed | outcome |", "|---|---|---|---|---|"]
         lines += [f"| {100 * w['weight_increase']:g} % | {w['weight_lbf']:.0f} | {w['pqr_mse']:.4g} | "
                   f"{'yes' if w['completed'] else 'no'} | {w['terminated_reason'] or ''} |"
-                  for w in result["weight_sweep"]]
+                  for w in result.weight_sweep]
         lines.append("")
-        runs = result["runs"]
-        plot_trajectories({"pilot demo (target)": result["demo_observations"], "TL": runs["tl"].table,
+        runs = result.runs
+        plot_trajectories({"pilot demo (target)": result.demo_observations, "TL": runs["tl"].table,
                            "zero-shot": runs["zero_shot"].table, "from scratch": runs["scratch"].table},
                           f"{maneuver} on the target, 750 ft/s 15,000 ft", reports / f"{maneuver}_target.png")
-        plot_trajectories({"pilot demo (nominal target)": result["demo_observations"],
+        plot_trajectories({"pilot demo (nominal target)": result.demo_observations,
                            **{f"TL, weight +{name.split('+')[1]}": run.table for name, run in runs.items()
                               if name.startswith("tl_weight+")}},
                           f"{maneuver}: TL on heavier targets", reports / f"{maneuver}_heavier.png")
@@ -170,34 +269,21 @@ def write_reports(results: dict[str, dict[str, Any]], reports: Path) -> None:
         tmp.write_text("\n".join(lines))
 
 
-def run_stage(project: Any, source_models: Path, demos: Path, references: Path, models: Path, metrics_path: Path,
-              recording: Path, reports: Path) -> dict[str, Any]:
-    """Stage ``tl``: per maneuver in turn, TL from ``source_models/<maneuver>`` and its comparisons; then metrics,
-    one Rerun recording of every flight, the report (the ``tl`` flow runs the maneuvers side by side)."""
-    results = {m: transfer_maneuver(project, m, source_models / m, demos, references, models)
-               for m in project.sweep.maneuvers}
-    return write_stage(results, metrics_path, recording, reports)
+def run(project: ProjectParams, inputs: TLInputs) -> TLResult:
+    """:func:`run_maneuver` for every maneuver in turn (the ``tl`` flow runs them side by side)."""
+    return TLResult({m: run_maneuver(project, m, inputs) for m in project.sweep.maneuvers})
 
 
-def write_stage(results: dict[str, dict[str, Any]], metrics_path: Path, recording: Path,
-                reports: Path) -> dict[str, Any]:
-    """The stage's outputs from every maneuver's :func:`transfer_maneuver` result: the Rerun recording of all
-    rollouts, ``metrics/tl.json`` and the report."""
-
-    write_recording(recording, "tl", [(f"{m}/{entity_name(name)}", run.table,
-                                       run.describe(f"{m} {name}"))
-                                      for m, r in results.items() for name, run in r["runs"].items()])
-    metrics = {m: {**{name: {k: v for k, v in row.items() if k != "completion_reasons"} | {"recording": str(recording)}
-                      for name, row in r["rows"].items()},
-                   "summary": {k: v for k, v in r["summary"].items() if k != "demo"} | {"demo_sha256":
-                                                                                      r["summary"]["demo"]["sha256"]},
-                   "weight_sweep": {f"{100 * w['weight_increase']:g}pct": {
-                       "completed": w["completed"], "pqr_mse": w["pqr_mse"], "weight_lbf": w["weight_lbf"]}
-                       for w in r["weight_sweep"]},
-                   "other_trims": {f"{g['policy']}_{g['vt_fps']:g}_{g['h_ft']:g}": {
-                       "completed": g["completed"], "pqr_mse": g["pqr_mse"]} for g in r["generalisation"]}}
-               for m, r in results.items()}
-    metrics = dict(without_wall_clock(metrics))
-    write_json(metrics, metrics_path)
-    write_reports(results, reports)
+def write(project: ProjectParams, result: TLResult, outputs: TLOutputs) -> dict[str, Any]:
+    """Both models of every maneuver (cards with their metrics), the Rerun recording of every flight,
+    ``metrics/tl.json`` and the report; returns the metrics."""
+    for maneuver_id, m in result.maneuvers.items():
+        save_model(m.tl, outputs.models / "tl" / maneuver_id, {**m.tl_card, "metrics": m.rows["tl"]})
+        save_model(m.scratch, outputs.models / "tl_scratch" / maneuver_id, {**m.scratch_card,
+                                                                           "metrics": m.rows["scratch"]})
+    write_recording(outputs.recording, "tl", [(f"{m}/{entity_name(name)}", run.table, run.describe(f"{m} {name}"))
+                                              for m, r in result.maneuvers.items() for name, run in r.runs.items()])
+    metrics = result.metrics(outputs.recording)
+    write_json(metrics, outputs.metrics)
+    write_reports(result.maneuvers, outputs.reports)
     return metrics

@@ -1,0 +1,5 @@
+"""``python -m flows.cli``: the ``pilot`` command."""
+
+from flows.cli import main
+
+main()
