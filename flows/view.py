@@ -59,12 +59,17 @@ class Contents:
     and the training series."""
 
     application_id: str
+    """The Rerun application id the recordings were written under (one per stage)."""
     files: dict[Path, list[str]] = field(default_factory=dict)
     """Each file's rollout roots."""
     rollouts: list[str] = field(default_factory=list)
+    """Every rollout root (``/rollouts/<name>``), in the order the files hold them."""
     with_lambda: set[str] = field(default_factory=set)
+    """The rollout roots that log lambda (who flew: learner or expert)."""
     training: list[str] = field(default_factory=list)
+    """The training series (entity paths of the curves), for a training-curves layout."""
     entity_paths: set[str] = field(default_factory=set)
+    """Every entity path the recordings hold."""
 
     def add(self, recording: Path, entity_paths: Iterable[str]) -> None:
         roots = self.files.setdefault(recording, [])
@@ -279,7 +284,9 @@ class Plan:
     """What ``pilot view`` opens: recordings and one layout per application."""
 
     recordings: list[Path]
+    """The recording files to open (a comparison recording where two or more rollouts are picked)."""
     layouts: list[Path]
+    """One blueprint file per application id."""
 
 
 def plan(recordings: list[Path], patterns: list[str], folder: Path, screenshot: bool = False,
@@ -368,7 +375,10 @@ WHOLE = (0.0, 0.0, 1.0, 1.0)
 
 @dataclass(frozen=True)
 class Shot:
+    """A screenshot of the viewer and what it shows."""
+
     png: bytes
+    """The PNG bytes."""
     plotted: int
     """Pixels of the P/Q/R colours (the time-series panels)."""
     path: int

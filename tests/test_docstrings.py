@@ -1,5 +1,5 @@
-"""Every dataclass field of pilotcore is documented where it is declared: an attribute docstring (a string literal
-on the line right after the field), which names the unit when the field's name ends with one (``dt_s``: s)."""
+"""Every dataclass field of pilotcore and flows is documented where it is declared: an attribute docstring (a string
+literal on the line right after the field), which names the unit when the field's name ends with one (``dt_s``: s)."""
 
 from __future__ import annotations
 
@@ -84,14 +84,14 @@ def _module(path: Path, root: Path) -> str:
 
 @pytest.fixture(scope="module")
 def fields(repo_root: Path) -> list[tuple[str, str, str | None]]:
-    return [field for path in sorted((repo_root / "pilotcore").rglob("*.py"))
+    return [field for package in ("pilotcore", "flows") for path in sorted((repo_root / package).rglob("*.py"))
             for field in dataclass_fields(path.read_text(), _module(path, repo_root))]
 
 
 def test_the_walk_finds_the_dataclass_fields(fields: list[tuple[str, str, str | None]]) -> None:
     found = {where for where, _, _ in fields}
     assert {"pilotcore.aircraft.params:AircraftParams.weight_lbf", "pilotcore.learn.bc:BCConfig.epochs",
-            "pilotcore.maneuvers:Phase.nz_g"} <= found
+            "pilotcore.maneuvers:Phase.nz_g", "flows.registry:PathOption.flag"} <= found
     assert len(found) == len(fields) > 200
 
 

@@ -4,8 +4,9 @@ params.yaml is checked, and the inputs a stage needs are looked for, before a fl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -24,13 +25,12 @@ from flows.cli.common import (
     stage_paths,
 )
 from flows.tl import tl_flow
-from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 from pilotcore.learn.cdagger import METHODS
 from pilotcore.maneuvers.reference import write_references
+from pilotcore.stages import report
 from pilotcore.stages import trim as trim_stage
 from pilotcore.stages.project import load_params
-from pilotcore.stages.report import results_markdown, update_page
 
 app = typer.Typer()
 
@@ -66,13 +66,9 @@ def sweep_command(*, params: ParamsOption = Path("params.yaml"), paths: StagePat
                   as_json: JsonOption = False) -> None:
     """Stage ``sweep``: the NDI expert replicates every demo over the trim grid (a Prefect flow)."""
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
-    metrics = sweep.run(params=params, **paths)
-    if as_json:
-        print_json(metrics)
-        return
-    for maneuver, m in metrics.items():
-        typer.echo(f"{maneuver}: {m['completed']}/{m['trims']} trims completed, {m['samples']} samples, "
-                   f"PQR-MSE median {m['pqr_mse_median']:.2e} max {m['pqr_mse_max']:.2e} rad^2/s^2")
+    _show(sweep.run(params=params, **paths), as_json, lambda m: (
+        f"{m['completed']}/{m['trims']} trims completed, {m['samples']} samples, "
+        f"PQR-MSE median {m['pqr_mse_median']:.2e} max {m['pqr_mse_max']:.2e} rad^2/s^2"))
 
 
 @app.command("bc")
@@ -82,14 +78,9 @@ def bc_command(*, params: ParamsOption = Path("params.yaml"), paths: StagePaths,
     """Stage ``bc``: behaviour cloning, one policy per maneuver (a Prefect flow), evaluated beside the NDI."""
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
     load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
-    metrics = bc_flow(params=params, **paths)
-    if as_json:
-        print_json(metrics)
-        return
-    for maneuver, m in metrics.items():
-        outcome = "completed" if m["bc"]["completed"] else "not completed"
-        typer.echo(f"{maneuver}: BC PQR-MSE {m['bc']['pqr_mse']:.4f} ({outcome}), "
-                   f"NDI {m['ndi']['pqr_mse']:.2e}; envelope completion {m['bc']['completion_rate']:.0%}")
+    _show(bc_flow(params=params, **paths), as_json, lambda m: (
+        f"BC PQR-MSE {m['bc']['pqr_mse']:.4f} ({'completed' if m['bc']['completed'] else 'not completed'}), "
+        f"NDI {m['ndi']['pqr_mse']:.2e}; envelope completion {m['bc']['completion_rate']:.0%}"))
 
 
 @app.command("cdagger")
@@ -107,18 +98,22 @@ def cdagger_command(
         raise PilotcoreError(f"--method: unknown '{method}'; known: {', '.join(METHODS)}")
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
     load_params(params)  # the whole file is checked before a flow (and a Prefect server) starts
-    summary = cdagger_flow(params=params, method=method, **paths)
-    if as_json:
-        print_json(summary)
-        return
-    for maneuver, rows in summary.items():
-        cells = ", ".join(f"{name} {row['pqr_mse']:.4f}" for name, row in rows.items())
-        typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+    _show(cdagger_flow(params=params, method=method, **paths), as_json, lambda rows: "PQR-MSE at 750/15,000: "
+          + ", ".join(f"{name} {row['pqr_mse']:.4f}" for name, row in rows.items()))
 
 
 def _pqr_cells(rows: dict[str, dict[str, float]], names: tuple[str, ...]) -> str:
     return ", ".join(f"{name} {rows[name]['pqr_mse']:.4f}{'' if rows[name]['completed'] else ' (not completed)'}"
                      for name in names)
+
+
+def _show(metrics: dict[str, Any], as_json: bool, line: Callable[[Any], str]) -> None:
+    """A stage's metrics: one JSON object with ``--json``, else ``line`` of each maneuver's part."""
+    if as_json:
+        print_json(metrics)
+        return
+    for maneuver, part in metrics.items():
+        typer.echo(f"{maneuver}: {line(part)}")
 
 
 @app.command("tl")
@@ -136,13 +131,8 @@ def tl_command(
     source = source_models or Path("models") / project.tl.source_stage
     require_policies("--source-models", source, project.sweep.maneuvers, project.tl.source_stage)
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
-    result = tl_flow(params=params, source_models=source, **paths)
-    if as_json:
-        print_json(result)
-        return
-    for maneuver, rows in result.items():
-        typer.echo(f"{maneuver}: PQR-MSE on the target at 750/15,000: "
-                   f"{_pqr_cells(rows, ('zero_shot', 'scratch', 'tl'))}")
+    _show(tl_flow(params=params, source_models=source, **paths), as_json, lambda rows: (
+        f"PQR-MSE on the target at 750/15,000: {_pqr_cells(rows, ('zero_shot', 'scratch', 'tl'))}"))
 
 
 @app.command("adapt")
@@ -153,13 +143,8 @@ def adapt_command(*, params: ParamsOption = Path("params.yaml"), paths: StagePat
     project = load_params(params)
     require_policies("--tl-models", paths["tl_models"], project.sweep.maneuvers, "tl")
     quiet_input_error_tracebacks()  # after Prefect's import set up logging
-    result = adapt_flow(params=params, **paths)
-    if as_json:
-        print_json(result)
-        return
-    for maneuver, rows in result.items():
-        cells = _pqr_cells(rows, ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"))
-        typer.echo(f"{maneuver}: PQR-MSE at 750/15,000: {cells}")
+    _show(adapt_flow(params=params, **paths), as_json, lambda rows: "PQR-MSE at 750/15,000: " + _pqr_cells(
+        rows, ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch")))
 
 
 @app.command("report")
@@ -174,9 +159,5 @@ def report_command(
     metrics, out = paths["metrics"], paths["out"]
     if not metrics.is_dir():
         raise PilotcoreError(f"--metrics: {metrics} is not a folder")
-    markdown = results_markdown(metrics)
-    with atomic_path(out) as tmp:
-        tmp.write_text(f"# Results\n\n{markdown}\n")
-    if page is not None:
-        update_page(page, markdown)
+    report.write(report.run(report.ReportInputs(metrics)), report.ReportOutputs(out, page))
     typer.echo(f"wrote {out}" + (f" and the results block of {page}" if page else ""))
