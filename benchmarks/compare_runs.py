@@ -6,9 +6,9 @@ Weights (`*.pt`), Parquet, figures and Markdown are compared byte for byte; JSON
 after dropping wall-clock fields (seconds, rates); Rerun recordings by their logged data, chunk by chunk, without
 the row ids, log times and start time every recording stamps anew; SB3 zips by their members (networks and
 optimisers) without SB3's `data` member, which holds the wall-clock start and episode times. Prints one line
-per difference and a summary per kind; exit 1 if a weight, Parquet or metrics file differs. Byte-identity holds
-for the same CPU type and thread count only. A C-DAgger card records the hash of the code its iteration ran
-(``input_hash``), so a code change shows there by design.
+per difference (for JSON, the keys that differ) and a summary per kind; exit 1 if a weight, Parquet or metrics
+file differs. A C-DAgger card records the hash of the code its iteration ran (``input_hash``), so a code change
+shows there by design.
 """
 
 from __future__ import annotations
@@ -77,6 +77,15 @@ def same(a: Path, b: Path) -> bool:
     return a.read_bytes() == b.read_bytes()
 
 
+def json_differences(a: Path, b: Path) -> list[str]:
+    """The dotted keys whose values differ between two JSON files (wall-clock fields left out)."""
+    def walk(x: Any, y: Any, path: str) -> list[str]:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return [d for k in sorted(set(x) | set(y)) for d in walk(x.get(k), y.get(k), f"{path}.{k}")]
+        return [] if x == y else [path.lstrip(".") or "(the whole file)"]
+    return walk(_strip(json.loads(a.read_text())), _strip(json.loads(b.read_text())), "")
+
+
 def main(run_a: Path, run_b: Path) -> int:
     files = {str(p.relative_to(run_a)) for f in FOLDERS for p in (run_a / f).rglob("*") if p.is_file()}
     other = {str(p.relative_to(run_b)) for f in FOLDERS for p in (run_b / f).rglob("*") if p.is_file()}
@@ -84,14 +93,19 @@ def main(run_a: Path, run_b: Path) -> int:
         print(f"only in {run_a if name in files else run_b}: {name}")
     kinds: Counter[str] = Counter()
     differing: Counter[str] = Counter()
+    keys: Counter[str] = Counter()
     for name in sorted(files & other):
         kind = Path(name).suffix or "(none)"
         kinds[kind] += 1
         if not same(run_a / name, run_b / name):
             differing[kind] += 1
-            print(f"differs: {name}")
+            where = json_differences(run_a / name, run_b / name) if kind == ".json" else []
+            keys.update(where)
+            print(f"differs: {name}" + (f" ({', '.join(where)})" if where else ""))
     for kind in sorted(kinds):
         print(f"{kind}: {kinds[kind] - differing[kind]} of {kinds[kind]} the same")
+    for key, count in sorted(keys.items()):
+        print(f"JSON key {key}: differs in {count} files")
     fatal = any(differing[k] for k in (".pt", ".parquet")) or any(
         n.startswith("metrics/") and not same(run_a / n, run_b / n) for n in files & other)
     return 1 if fatal or files ^ other else 0

@@ -608,11 +608,6 @@ def save_weights(weights: ResidualWeights, directory: Path, card: dict[str, Any]
     return directory
 
 
-def save_residual(model: TD3, directory: Path, card: dict[str, Any]) -> Path:
-    """:func:`save_weights` of a trained TD3."""
-    return save_weights(residual_weights(model), directory, card)
-
-
 def load_residual(directory: Path) -> tuple[nn.Sequential, dict[str, Any]]:
     """The residual actor of a model directory, after checking its SHA-256 against the card."""
     state, card = load_verified_state(directory, ACTOR_FILE, "actor_sha256", "residual model")

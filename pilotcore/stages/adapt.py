@@ -26,6 +26,7 @@ from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft
 from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.io import atomic_path, write_json
+from pilotcore.data.schema import ReferenceIndex
 from pilotcore.evaluate.figures import plot_trajectories
 from pilotcore.evaluate.rollout import Rollout, WindowPolicyController, eval_record, fly_point
 from pilotcore.learn import residual
@@ -203,7 +204,7 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) 
             None, scratch_weights.actor(config.net_arch, scratch_config.env), reference, scratch_config.env)})
     rows = {name: eval_record(run, maneuver_id, "target" if name == "tl_nominal_target" else config.aircraft, name,
                               "") for name, run in runs.items()}
-    reference_s = float(reference[-1, 0] - reference[0, 0])
+    reference_s = float(reference[-1, ReferenceIndex.T_S] - reference[0, ReferenceIndex.T_S])
     scratch_learned = scratch_summary(scratch_curves["evaluations"], scratch_kept, runs["td3_scratch"], reference_s)
     table = change_table(project, maneuver_id, base, reference, (actor, config.env), runs)
     return AdaptManeuver(weights, card, scratch_weights, scratch_card, rows, measured, curve, scratch_curve,
