@@ -33,6 +33,7 @@ stages:
       - ${demos.folder}
       - pilotcore/__init__.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -45,6 +46,9 @@ stages:
       - references
       - demos.sample_dt_s
       - demos.min_samples
+      - demos.compatibility
+      - demos.sample_dt_s
+      - demos.min_samples
     outs:
       - data/references
 
@@ -54,6 +58,7 @@ stages:
       - ${demos.folder}
       - pilotcore/__init__.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -65,6 +70,7 @@ stages:
     params:
       - demos.sample_dt_s
       - demos.min_samples
+      - demos.compatibility
     outs:
       - reports/demos:
           cache: false
@@ -90,6 +96,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -147,6 +154,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -215,6 +223,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -289,6 +298,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -363,6 +373,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py
@@ -396,6 +407,7 @@ stages:
       - evaluate
       - demos.sample_dt_s
       - demos.min_samples
+      - demos.compatibility
       - sweep.maneuvers
       - sweep.demo_vt_fps
       - sweep.demo_h_ft
@@ -435,6 +447,7 @@ stages:
       - pilotcore/control/__init__.py
       - pilotcore/control/ndi.py
       - pilotcore/data/__init__.py
+      - pilotcore/data/compatibility.py
       - pilotcore/data/demos.py
       - pilotcore/data/io.py
       - pilotcore/data/schema.py

@@ -104,6 +104,23 @@ demos:
     reaction_delay_s: 0.15
     neuromuscular_lag_s: 0.08
     tremor_std: 0.004
+  compatibility:
+    # The data-compatibility check on every demonstration read (flight-path reconstruction): P, Q, R against
+    # the attitudes' rates, airspeed, alpha, beta and attitudes against the position and altitude rates, the
+    # reconstructed normal load factor against nz_g. A channel is refused when its scale factor is off by more
+    # than scale_tolerance (and 3 standard errors), its bias or time shift beyond these, or a check's residual
+    # beyond max_residual_ratio of its signal.
+    enabled: true
+    scale_tolerance: 0.1
+    max_rate_bias_rps: 0.02
+    max_wind_fps: 150.0
+    max_climb_bias_fps: 20.0
+    max_load_factor_bias_g: 0.2
+    max_time_shift_s: 0.12
+    max_shift_scan_s: 1.0
+    max_residual_ratio: 0.3
+    min_cos_theta: 0.3
+    smoothing_samples: 3
 
 references:
   # P, Q, R and throttle references from each demo: zero-phase Gaussian smoothing, resampled to dt_s.

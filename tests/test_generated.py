@@ -12,6 +12,7 @@ What writes what:
 | reports/seeds.md | the file | ``pilot seeds`` | ``reports/seeds.json`` |
 | reports/seeds.json | ``aggregate`` | ``pilot seeds`` | its own ``per_seed`` |
 | reports/airframes.md | the file | ``pilot airframes`` | ``reports/airframes.json`` |
+| reports/demos-compatibility/compatibility.md | the file | ``pilot demos validate --report`` | ``datasets/demos*`` |
 | reports/paper-profile/summary.md, .json | the file | ``pilot profile-report reports/paper-profile`` | ``seed-<n>/`` |
 
 docs/cli.md is kept equal to the typer app by ``tests/test_cli_registry.py``. The ``results.md`` of a profile's run
@@ -35,9 +36,11 @@ from typing import Any, NamedTuple
 import pytest
 
 from flows.experiments import seed_metrics
+from pilotcore.data.demos import compatibility_report
 from pilotcore.data.io import write_json
 from pilotcore.errors import PilotcoreError
 from pilotcore.stages import airframes, profile, report, seeds
+from pilotcore.stages.project import load_params
 
 pytestmark = pytest.mark.data
 
@@ -102,6 +105,12 @@ def _profile_json(root: Path) -> str:
     return _written(lambda path: write_json(summary, path), "summary.json")
 
 
+def _compatibility(root: Path) -> str:
+    with contextlib.chdir(root):  # the table names each file as the command is given it
+        files = sorted(Path("datasets/demos").glob("*.parquet")) + sorted(Path("datasets/demos-t38").glob("*.parquet"))
+        return compatibility_report(files, load_params(Path("params.yaml")).demos.limits())[0]
+
+
 SEEDS = "pilot seeds --seeds 0,1,2 --report-only --out reports/seeds.md --page README.md"
 GENERATED = (
     Generated("docs/results.md", "results",
@@ -114,6 +123,9 @@ GENERATED = (
     Generated("reports/seeds.md", WHOLE, SEEDS, lambda root: seeds.report_markdown(_seeds(root))),
     Generated("reports/seeds.json", "aggregate", SEEDS, _seeds_json),
     Generated("reports/airframes.md", WHOLE, "pilot airframes", _airframes),
+    Generated("reports/demos-compatibility/compatibility.md", WHOLE,
+              "pilot demos validate datasets/demos datasets/demos-t38 --report reports/demos-compatibility",
+              _compatibility),
     Generated("reports/paper-profile/summary.md", WHOLE, "pilot profile-report reports/paper-profile", _profile_md),
     Generated("reports/paper-profile/summary.json", WHOLE, "pilot profile-report reports/paper-profile",
               _profile_json),
@@ -170,11 +182,14 @@ def test_every_block_marked_generated_is_checked(repo_root: Path) -> None:
 def _copy(repo_root: Path, root: Path) -> Path:
     """The generated files and their committed inputs under ``root``."""
     for name in ("README.md", "docs/results.md", "reports/results.md", "reports/seeds.md", "reports/seeds.json",
-                 "reports/airframes.md", "reports/airframes.json"):
+                 "reports/airframes.md", "reports/airframes.json", "reports/demos-compatibility/compatibility.md",
+                 "params.yaml"):
         (root / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(repo_root / name, root / name)
     shutil.copytree(repo_root / "metrics", root / "metrics")
     shutil.copytree(repo_root / PROFILE, root / PROFILE)
+    for folder in ("datasets/demos", "datasets/demos-t38"):
+        shutil.copytree(repo_root / folder, root / folder)
     return root
 
 

@@ -54,7 +54,7 @@ def require_policies(option: str, folder: Path, maneuvers: tuple[str, ...], stag
 
 def demo_limits(project: ProjectParams) -> Limits:
     """What a demonstration must satisfy, from params.yaml's ``demos`` section."""
-    return Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
+    return project.demos.limits()
 
 
 def expand(paths: list[Path]) -> list[Path]:

@@ -20,8 +20,9 @@ from flows.cli.common import (
 )
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.control.recording import record, write_recorded
-from pilotcore.data.demos import read_demo, validate
-from pilotcore.evaluate.figures import plot_flight
+from pilotcore.data.demos import Limits, compatibility_report, read_demo, validate
+from pilotcore.data.io import atomic_path
+from pilotcore.evaluate.figures import plot_compatibility, plot_flight
 from pilotcore.maneuvers.reference import demo_name
 from pilotcore.stages.project import load_params
 
@@ -83,13 +84,20 @@ def demos_record_set_command(
 def demos_validate_command(
     paths: Annotated[list[Path], typer.Argument(help="Demonstration files or folders (.parquet, .csv).")],
     params: ParamsOption = Path("params.yaml"),
+    report_dir: Annotated[Path | None, typer.Option(
+        "--report", help="Also write the data-compatibility table (compatibility.md) and each file's residual plot "
+        "here.")] = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Check demonstrations against the schema; one line per problem (file, column, row); exit 1 if any."""
+    """Check demonstrations against the schema and against each other's kinematics (the data-compatibility check:
+    rates against attitudes, airspeed against positions, the load factor); one line per problem (file, column,
+    row or estimate); exit 1 if any."""
     limits = demo_limits(load_params(params))
     files = expand(paths)
     report = {str(f): validate(f, limits) for f in files}
     problems = [line for lines in report.values() for line in lines]
+    if report_dir is not None:
+        _compatibility_report(files, limits, report_dir)
     if as_json:
         print_json({"files": len(files), "valid": sum(not v for v in report.values()), "problems": problems})
     else:
@@ -114,3 +122,16 @@ def demos_plot_command(
         observations, meta = read_demo(path, limits)
         title = f"{meta.get('maneuver', path.stem)} on {meta.get('aircraft', '?')} ({meta.get('producer', '?')})"
         typer.echo(str(plot_flight(observations, title, figures["out"] / f"{path.stem}.png")))
+
+
+def _compatibility_report(files: list[Path], limits: Limits, folder: Path) -> None:
+    """``compatibility.md`` and ``<folder of the file>-<stem>_compatibility.png`` under ``folder`` for every file
+    whose columns pass their own checks."""
+    page, results = compatibility_report(files, limits)
+    for name, result in results.items():
+        path = Path(name)
+        plot_compatibility(result, f"{path}: data-compatibility residuals",
+                           folder / f"{path.parent.name}-{path.stem}_compatibility.png")
+    with atomic_path(folder / "compatibility.md") as tmp:
+        tmp.write_text(page)
+    typer.echo(f"wrote {folder / 'compatibility.md'} and {len(results)} residual plots")

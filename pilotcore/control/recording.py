@@ -9,6 +9,7 @@ from typing import Any
 
 from pilotcore import __version__, maneuvers
 from pilotcore.control.pilot import Flight, PilotConfig, fly
+from pilotcore.data.compatibility import CompatibilityConfig
 from pilotcore.data.demos import Limits, validate, write_demo
 from pilotcore.errors import ConfigError, DataError
 from pilotcore.settings import unknown_key_error
@@ -73,6 +74,12 @@ class DemosConfig:
     """Fewest samples a demonstration must have to validate."""
     pilot: PilotConfig = field(default_factory=PilotConfig)
     """The synthetic pilot (``demos.pilot``)."""
+    compatibility: CompatibilityConfig = field(default_factory=CompatibilityConfig)
+    """When a demonstration's columns are refused as inconsistent with each other (``demos.compatibility``)."""
+
+    def limits(self) -> Limits:
+        """What every demonstration read is checked against."""
+        return Limits(sample_dt_s=self.sample_dt_s, min_samples=self.min_samples, compatibility=self.compatibility)
 
     def validate(self, where: str) -> None:
         if len(self.vt_fps) != len(self.h_ft):

@@ -6,10 +6,11 @@ as one line naming the file, the column and the row, and a file with any problem
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from pilotcore.data import compatibility
 from pilotcore.data.io import METADATA_KEY, write_parquet
 from pilotcore.data.schema import OBSERVATION_COLUMNS, UNITS
 from pilotcore.errors import DataError
@@ -51,6 +53,8 @@ class Limits:
     """Largest |p_rps|, |q_rps| and |r_rps|, rad/s."""
     max_airspeed_fps: float = 3000.0
     """Largest vt_fps (and it must be at least 0), ft/s."""
+    compatibility: compatibility.CompatibilityConfig = field(default_factory=compatibility.CompatibilityConfig)
+    """When the columns are refused as inconsistent with each other (:mod:`pilotcore.data.compatibility`)."""
 
 
 def demo_table(observations: FloatArray, rollout_id: str) -> pa.Table:
@@ -233,7 +237,12 @@ def validate(path: Path, limits: Limits) -> list[str]:
     if table.num_rows == 0:
         return [*header, f"{path}: no rows"]
     values, problems = _column_problems(path, table)
-    return header + problems + _time_problems(path, values, limits) + _range_problems(path, values, limits)
+    problems = header + problems + _time_problems(path, values, limits) + _range_problems(path, values, limits)
+    if problems or not limits.compatibility.enabled:
+        return problems
+    observations = np.column_stack([values[c] for c in OBSERVATION_COLUMNS])
+    return compatibility.problems(str(path), observations, compatibility.check(observations, limits.compatibility),
+                                  limits.compatibility)
 
 
 def read_demo(path: Path, limits: Limits) -> tuple[FloatArray, dict[str, Any]]:
@@ -245,3 +254,21 @@ def read_demo(path: Path, limits: Limits) -> tuple[FloatArray, dict[str, Any]]:
     observations = np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in OBSERVATION_COLUMNS])
     raw = (table.schema.metadata or {}).get(METADATA_KEY)
     return observations, (json.loads(raw) if raw else {})
+
+
+def compatibility_report(files: list[Path], limits: Limits) -> tuple[str, dict[str, compatibility.Compatibility]]:
+    """The page ``pilot demos validate --report`` writes (the compatibility table of every file whose columns pass
+    their own checks, and each file's verdict) and each of those files' checks, by path."""
+    unchecked = dataclasses.replace(limits, compatibility=dataclasses.replace(limits.compatibility, enabled=False))
+    results, refused = {}, {}
+    for path in files:
+        if validate(path, unchecked):
+            continue  # its own columns are wrong: validate says where
+        observations, _ = read_demo(path, unchecked)
+        results[str(path)] = compatibility.check(observations, limits.compatibility)
+        refused[str(path)] = compatibility.problems(str(path), observations, results[str(path)], limits.compatibility)
+    page = ("# Data compatibility of the demonstrations\n\n"
+            "Made by `pilot demos validate --report`. Each column is fitted as scale x what the other columns imply "
+            "+ bias (position columns: their rates), with its best time shift; standard errors count the residual's "
+            "correlation in time.\n\n" + compatibility.markdown(results, refused))
+    return page, results

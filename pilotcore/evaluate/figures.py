@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.data.compatibility import Compatibility
 from pilotcore.data.io import atomic_path
 from pilotcore.data.schema import ObsIndex
 from pilotcore.units import DEG_PER_RAD
@@ -145,6 +146,29 @@ def plot_envelope_comparison(panels: dict[str, list[list[Any]]], title: str, out
     if scatter is not None:
         fig.colorbar(scatter, ax=axes[0].tolist(), label="PQR-MSE (rad²/s²)")
     fig.suptitle(f"{title}  (● completed, ✖ not; black outline: off-grid trim)")
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=80)
+    plt.close(fig)
+    return out
+
+
+def plot_compatibility(result: Compatibility, title: str, out: Path) -> Path:
+    """The residual of each data-compatibility check over time, one panel per check, one line per equation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(result.checks), 1, figsize=(10, 2.6 * len(result.checks)), constrained_layout=True)
+    for ax, check in zip(np.atleast_1d(axes), result.checks, strict=True):
+        parts = np.array_split(np.arange(len(check.residual)), max(len(check.parts), 1))
+        for rows, label in zip(parts, check.parts or ("residual",), strict=True):
+            ax.plot(check.t_s[rows], check.residual[rows], lw=0.8, label=label)
+        ax.set_title(f"{check.name}: residual {check.residual_ratio:.1%} of the signal", fontsize=9)
+        ax.legend(loc="upper right", fontsize=7)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png", dpi=80)
     plt.close(fig)

@@ -29,7 +29,7 @@ POLICIES = ("zero_shot", "tl", "scratch")
 
 
 def _limits(project: ProjectParams) -> Limits:
-    return Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
+    return project.demos.limits()
 
 
 def pilot_rows(project: ProjectParams, aircraft: str) -> list[dict[str, Any]]:

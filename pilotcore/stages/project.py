@@ -24,6 +24,7 @@ from pilotcore.bench.sim import BenchConfig
 from pilotcore.control.ndi import NDIConfig
 from pilotcore.control.pilot import PilotConfig
 from pilotcore.control.recording import DemosConfig
+from pilotcore.data.compatibility import CompatibilityConfig
 from pilotcore.errors import ConfigError
 from pilotcore.evaluate.rollout import RolloutConfig
 from pilotcore.learn.bc import BCConfig
@@ -200,8 +201,9 @@ def _demos(raw: Any) -> DemosConfig:
         raise ConfigError(f"demos: expected a mapping, got {raw!r}")
     raw = dict(raw or {})
     pilot = from_mapping(PilotConfig, raw.pop("pilot", None), "demos.pilot")
+    compatibility = from_mapping(CompatibilityConfig, raw.pop("compatibility", None), "demos.compatibility")
     demos = from_mapping(DemosConfig, raw, "demos")
-    return dataclasses.replace(demos, pilot=pilot)
+    return dataclasses.replace(demos, pilot=pilot, compatibility=compatibility)
 
 
 def _references(raw: Any) -> ReferenceConfig:

@@ -20,7 +20,7 @@ import torch
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, heavier, model_mass_balance
-from pilotcore.data.demos import Limits, read_demo
+from pilotcore.data.demos import read_demo
 from pilotcore.data.io import atomic_path, without_wall_clock, write_json
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
@@ -128,8 +128,7 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> 
     config, point = project.tl, project.sweep.demo_trim
     source_model = inputs.source_models / maneuver_id
     demo_path = inputs.demos / f"{demo_name(maneuver_id, *point)}.parquet"
-    observations, _ = read_demo(demo_path, Limits(sample_dt_s=project.demos.sample_dt_s,
-                                                  min_samples=project.demos.min_samples))
+    observations, _ = read_demo(demo_path, project.demos.limits())
     reference = load_reference(inputs.references / demo_path.name)
     source, source_card = load_model(source_model)
     train, validation = demo_windows(observations, source.arch.window, config.validation_fraction)
@@ -190,7 +189,7 @@ def _comparisons(project: ProjectParams, maneuver_id: str, policies: dict[str, C
         controller = WindowPolicyController(TorchPolicy(m), project.evaluate.sample_dt_s)
         rows[name] |= coverage_record(fly_sets(target, controller, reference, maneuver, project.evaluate, grid,
                                                point, perturbed=False))
-    limits = Limits(sample_dt_s=project.demos.sample_dt_s, min_samples=project.demos.min_samples)
+    limits = project.demos.limits()
     generalisation = []
     for other in sorted(inputs.demos.glob(f"{maneuver_id}_vt*.parquet")):
         if other.name == demo_path.name:
