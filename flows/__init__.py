@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pilotcore import kernels
-from pilotcore.errors import ConfigError
+from pilotcore.errors import ConfigError, PilotcoreError
 
 if TYPE_CHECKING:
     from prefect.task_runners import TaskRunner
@@ -23,8 +23,6 @@ class _ShortInputErrors(logging.Formatter):
         self.inner = inner
 
     def format(self, record: logging.LogRecord) -> str:
-        from pilotcore.errors import PilotcoreError
-
         if record.exc_info and isinstance(record.exc_info[1], PilotcoreError):
             record = logging.makeLogRecord({**record.__dict__, "exc_info": None, "exc_text": None})
         return self.inner.format(record)

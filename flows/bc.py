@@ -10,20 +10,20 @@ from prefect import flow, task
 
 from flows import publish_metrics
 from pilotcore.stages import bc
-from pilotcore.stages.project import load_params
+from pilotcore.stages.project import ProjectParams, load_params
 
 
 @task
-def train_and_evaluate(params: Path, inputs: bc.BCInputs) -> bc.BCResult:
-    return bc.run(load_params(params), inputs)
+def train_and_evaluate(project: ProjectParams, inputs: bc.BCInputs) -> bc.BCResult:
+    return bc.run(project, inputs)
 
 
 @flow(name="bc", log_prints=True)
 def bc_flow(params: Path, lake: Path, references: Path, models: Path, metrics: Path, recording: Path,
             reports: Path) -> dict[str, Any]:
-    inputs = bc.BCInputs(lake, references)
-    result = train_and_evaluate(params, inputs)
-    written = bc.write(load_params(params), result, bc.BCOutputs(models, metrics, recording, reports))
+    project, inputs = load_params(params), bc.BCInputs(lake, references)
+    result = train_and_evaluate(project, inputs)
+    written = bc.write(project, result, bc.BCOutputs(models, metrics, recording, reports))
     shutil.rmtree(inputs.checkpoints, ignore_errors=True)
     publish_metrics("bc-results", "# Behaviour cloning at 750 ft/s, 15,000 ft (MSE rad²/s²)", written,
                     ("pqr_mse", "completed", "completion_rate"), "BC beside the NDI expert on the source")

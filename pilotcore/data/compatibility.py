@@ -6,7 +6,8 @@ kinematics that tie the columns together (Klein & Morelli, *Aircraft System Iden
 Jategaonkar, *Flight Vehicle System Identification*, ch. 10). Three checks, each a linear least-squares fit of
 what the measured columns imply against what another set of columns measures:
 
-- ``rates``: the Euler-angle rates from P, Q, R (Stevens & Lewis eq. 1.4-4) against the differentiated attitudes;
+- ``rates``: the Euler-angle rates from P, Q, R (the Euler kinematic equations, Stevens & Lewis ch. 1) against
+  the differentiated attitudes;
   a scale factor and a bias per rate channel;
 - ``velocity``: the north, east and climb rates from airspeed, alpha, beta and the attitudes (body to NED,
   no wind) against the differentiated positions and altitude; a scale factor and a bias per axis
@@ -188,7 +189,9 @@ def _best_shift(fit_at: Callable[[float], float], shifts: FloatArray) -> float:
 
 
 def _euler_factors(obs: FloatArray) -> FloatArray:
-    """Per row, what Q and R are multiplied by in phi_dot, theta_dot and psi_dot (Stevens & Lewis eq. 1.4-4)."""
+    """Per row, what Q and R are multiplied by in phi_dot, theta_dot and psi_dot (the Euler kinematic equations:
+    phi_dot = P + tan(theta) (Q sin(phi) + R cos(phi)), theta_dot = Q cos(phi) - R sin(phi),
+    psi_dot = (Q sin(phi) + R cos(phi)) / cos(theta))."""
     phi, theta = obs[:, ObsIndex.PHI_RAD], obs[:, ObsIndex.THETA_RAD]
     s, c, t, sec = np.sin(phi), np.cos(phi), np.tan(theta), 1.0 / np.cos(theta)
     return np.column_stack([s * t, c * t, c, -s, s * sec, c * sec])
@@ -432,7 +435,7 @@ def markdown(results: dict[str, Compatibility], refused: dict[str, list[str]]) -
             for i, ch in enumerate(c.channels):
                 head = (f"| {name} | {c.name} | {c.residual_rms:.3g} {_RESIDUAL_UNITS[c.name]} | "
                         f"{c.residual_ratio:.2%} |") if i == 0 else "| | | | |"
-                lines.append(f"{head} {ch.column} | {ch.scale:.4f} ± {ch.scale_se:.4f} | "
+                lines.append(f"{head} {ch.column} | {ch.scale:.4f} ± {ch.scale_se:.2g} | "
                              f"{ch.bias:+.3g} ± {ch.bias_se:.2g} {_BIAS_UNITS[ch.column]} | {ch.time_shift_s:+.3f} |")
     verdicts = [f"- {name}: " + ("; ".join(line.split(": compatibility", 1)[-1].lstrip(" :") for line in refused[name])
                                  if refused.get(name) else "consistent") for name in results]
