@@ -14,11 +14,10 @@ import numpy as np
 import typer
 
 from flows import registry
-from pilotcore.data.demos import Limits
 from pilotcore.errors import PilotcoreError
 
 if TYPE_CHECKING:
-    from pilotcore.stages.project import ProjectParams
+    pass
 
 ParamsOption = Annotated[Path, typer.Option("--params", help="params.yaml to read.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
@@ -50,11 +49,6 @@ def require_policies(option: str, folder: Path, maneuvers: tuple[str, ...], stag
     for maneuver in maneuvers:
         if not (folder / maneuver / "card.json").exists():
             raise PilotcoreError(f"{option}: no {maneuver} policy in {folder} (run the {stage} stage first)")
-
-
-def demo_limits(project: ProjectParams) -> Limits:
-    """What a demonstration must satisfy, from params.yaml's ``demos`` section."""
-    return project.demos.limits()
 
 
 def expand(paths: list[Path]) -> list[Path]:

@@ -13,7 +13,6 @@ from flows.cli.common import (
     ParamsOption,
     StagePaths,
     VtOption,
-    demo_limits,
     expand,
     print_json,
     stage_paths,
@@ -47,7 +46,7 @@ def demos_record_command(
     project = load_params(params)
     flight, meta = record(make_aircraft(aircraft, project.fleet), maneuver, vt_fps, h_ft, project.demos.pilot, seed,
                           project.demos.sample_dt_s)
-    write_recorded(flight, meta, out, demo_limits(project), allow_incomplete)
+    write_recorded(flight, meta, out, project.demos.limits(), allow_incomplete)
     summary = {"out": str(out), "rows": int(flight.table.shape[0]), "completed": meta["completed"],
                "assessment": meta["assessment"], "phases": meta["phases"]}
     if as_json:
@@ -74,7 +73,7 @@ def demos_record_set_command(
             flight, meta = record(make_aircraft(demos.aircraft, project.fleet), maneuver, vt, h, demos.pilot,
                                   demos.seed + 100 * i + j, demos.sample_dt_s)
             path = write_recorded(flight, meta, out_dir / f"{demo_name(maneuver, vt, h)}.parquet",
-                                  demo_limits(project))
+                                  project.demos.limits())
             typer.echo(f"{path}: {flight.table.shape[0]} samples, heading change "
                        f"{flight.assessment.heading_change_deg:.0f} deg, altitude change "
                        f"{flight.assessment.altitude_change_ft:+.0f} ft")
@@ -92,7 +91,7 @@ def demos_validate_command(
     """Check demonstrations against the schema and against each other's kinematics (the data-compatibility check:
     rates against attitudes, airspeed against positions, the load factor); one line per problem (file, column,
     row or estimate); exit 1 if any."""
-    limits = demo_limits(load_params(params))
+    limits = load_params(params).demos.limits()
     files = expand(paths)
     report = {str(f): validate(f, limits) for f in files}
     problems = [line for lines in report.values() for line in lines]
@@ -117,7 +116,7 @@ def demos_plot_command(
     params: ParamsOption = Path("params.yaml"),
 ) -> None:
     """One PNG per demonstration: 3-D path, attitude, body rates, controls."""
-    limits = demo_limits(load_params(params))
+    limits = load_params(params).demos.limits()
     for path in expand(paths):
         observations, meta = read_demo(path, limits)
         title = f"{meta.get('maneuver', path.stem)} on {meta.get('aircraft', '?')} ({meta.get('producer', '?')})"

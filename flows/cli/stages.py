@@ -18,7 +18,6 @@ from flows.cli.common import (
     JsonOption,
     ParamsOption,
     StagePaths,
-    demo_limits,
     expand,
     print_json,
     require_policies,
@@ -56,7 +55,7 @@ def trim_grid_command(*, params: ParamsOption = Path("params.yaml"), paths: Stag
 def references_command(*, paths: StagePaths, params: ParamsOption = Path("params.yaml")) -> None:
     """Stage ``references``: the P, Q, R and throttle references of every demonstration."""
     project = load_params(params)
-    written = write_references(expand([paths["demos"]]), paths["out"], project.references, demo_limits(project))
+    written = write_references(expand([paths["demos"]]), paths["out"], project.references, project.demos.limits())
     typer.echo(f"wrote {len(written)} references to {paths['out']}")
 
 

@@ -19,17 +19,12 @@ from typing import Any
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import TargetParams
 from pilotcore.control.recording import record, write_recorded
-from pilotcore.data.demos import Limits
 from pilotcore.data.io import atomic_path
 from pilotcore.maneuvers.reference import demo_name, write_references
 from pilotcore.stages import tl
 from pilotcore.stages.project import ProjectParams
 
 POLICIES = ("zero_shot", "tl", "scratch")
-
-
-def _limits(project: ProjectParams) -> Limits:
-    return project.demos.limits()
 
 
 def pilot_rows(project: ProjectParams, aircraft: str) -> list[dict[str, Any]]:
@@ -71,8 +66,8 @@ def transfer_rows(project: ProjectParams, aircraft: str, maneuver: str, source_m
     flight, meta = record(make_aircraft("target", target.fleet), maneuver, *point, project.demos.pilot,
                           project.demos.seed, project.demos.sample_dt_s)
     demo = write_recorded(flight, meta, work / "demos" / f"{demo_name(maneuver, *point)}.parquet",
-                          _limits(project))
-    write_references([demo], work / "references", project.references, _limits(project))
+                          project.demos.limits())
+    write_references([demo], work / "references", project.references, project.demos.limits())
     result = tl.run_maneuver(target, maneuver, tl.TLInputs(source_models, work / "demos", work / "references"))
     return {name: {k: result.rows[name][k] for k in ("pqr_mse", "completed", "terminated_reason")}
             for name in POLICIES}
