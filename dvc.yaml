@@ -458,12 +458,14 @@ stages:
       - pilotcore/hold.py
       - pilotcore/kernels.py
       - pilotcore/learn/__init__.py
+      - pilotcore/learn/attitude.py
       - pilotcore/learn/bc.py
       - pilotcore/learn/checkpoint.py
       - pilotcore/learn/cores.py
       - pilotcore/learn/env.py
       - pilotcore/learn/policy.py
       - pilotcore/learn/residual.py
+      - pilotcore/learn/starts.py
       - pilotcore/learn/vecenv.py
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py

@@ -201,11 +201,33 @@ adapt:
     period_s: 0.05
     # 0: the paper's observation; above 0 it also holds the integrated rate errors (rad) over this.
     integral_scale_rad: 0.0
+    # completion: the attitude as the gravity vector, the attitude and heading errors against what the
+    # reference rates give from the start, C_RL; paper: the paper's observation and reward (docs/adaptation.md).
+    observation: completion
+    reward: completion
+    attitude_weight: 1.0
+    terminal_weight: 2.0
+    attitude_scale_rad: 0.5
   # C_RL by the paper's rule, a larger change a larger C_RL: clip(c_rl_per_deviation x D, c_rl_min, 1), D the
   # measured deviation of the updated target's rate response from the target's.
   c_rl_per_deviation: 1.6
   c_rl_min: 0.05
-  timesteps: 20000
+  # shortfall: C_RL = clip(u x D / (1 - D), c_rl_min, 1), u the TL policy's largest surface excursion from trim
+  # on the target: the command a response (1 - D) as large lacks. slope: the rule above.
+  c_rl_rule: shortfall
+  # Each training episode: a design of train_change (0 the target, 1 the updated target; below 0.5 C_RL is
+  # small and TL completes alone), a trim in the box,
+  # perturbed with probability perturbed_fraction; the actor kept is chosen on validation_starts seeded starts.
+  train_change: [0.5, 0.625, 0.75, 0.875, 1.0]
+  train_vt_fps: [650.0, 850.0]
+  train_h_ft: [12000.0, 18000.0]
+  perturbed_fraction: 0.25
+  validation_starts: 12
+  validation_on_updated: true
+  validation_seed: 31
+  # whole: the environments restart together only at multiples of the reference's length.
+  restart: whole
+  timesteps: 40000
   # 8 aircraft side by side in one process, a quarter of a gradient step per environment step.
   n_envs: 8
   updates_per_step: 0.25
@@ -220,7 +242,10 @@ adapt:
   residual_penalty: 0.3
   layer_norm_critic: false
   learning_rate: 0.0001
-  gamma: 0.99
+  # A 10 s horizon (1 / (1 - gamma) steps of 0.05 s): the last 10 s decide the exit bank and heading.
+  gamma: 0.995
+  # Rewards of 10 steps (0.5 s) summed into each critic target: the reference's end reaches the critic sooner.
+  n_step: 10
   batch_size: 128
   tau: 0.05
   policy_delay: 8

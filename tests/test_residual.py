@@ -64,9 +64,11 @@ def setup(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: i
 
 
 def _env(project, model, reference, c_rl: float = 0.1, aircraft: str = "target",  # type: ignore[no-untyped-def]
-         integral: float = 0.0):
+         integral: float = 0.0, mode: str = "paper"):
     return env.ManeuverTrackingEnv(lambda: make_aircraft(aircraft, project.fleet), reference, [PAPER_TRIM],
-                                   TorchPolicy(model), env.EnvConfig(c_rl=c_rl, integral_scale_rad=integral))
+                                   TorchPolicy(model), env.EnvConfig(c_rl=c_rl, integral_scale_rad=integral,
+                                                                     observation=mode, reward=mode),
+                                   SPLIT_S.criterion)
 
 
 @pytest.mark.integration
@@ -230,17 +232,19 @@ def test_ou_noise_decays_per_step() -> None:
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("integral", [0.0, 0.5])
-def test_evaluator_controller_flies_exactly_what_the_env_flies(setup, integral: float) -> None:  # type: ignore[no-untyped-def]
-    """Also with the integrated errors in the observation (the evaluator integrates them as the env does)."""
+@pytest.mark.parametrize(("integral", "mode"), [(0.0, "paper"), (0.5, "paper"), (0.0, "completion")])
+def test_evaluator_controller_flies_exactly_what_the_env_flies(setup, integral: float, mode: str) -> None:  # type: ignore[no-untyped-def]
+    """Also with the integrated errors in the observation (the evaluator integrates them as the env does), and
+    with the completion observation (the ideal attitude integrated alike)."""
     project, _, _, model, reference = setup
-    config = env.EnvConfig(c_rl=0.1, integral_scale_rad=integral)
+    config = env.EnvConfig(c_rl=0.1, integral_scale_rad=integral, observation=mode, reward=mode)
     torch.manual_seed(5)
     actor = residual.actor_network((32, 32), config.n_observations)
     for p in actor.parameters():
         torch.nn.init.normal_(p, std=0.3)
-    e = _env(project, model, reference, integral=integral)
-    assert e.observation_space.shape == (env.N_OBSERVATIONS + (3 if integral else 0),)
+    e = _env(project, model, reference, integral=integral, mode=mode)
+    size = env.N_COMPLETION_OBSERVATIONS if mode == "completion" else env.N_OBSERVATIONS
+    assert e.observation_space.shape == (size + (3 if integral else 0),)
     obs, _ = e.reset(seed=0)
     rates = []
     for _ in range(60):
@@ -277,12 +281,13 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     rows = metrics["split_s"]
     for name in ("tl_nominal_target", "tl", "tl_td3", "ndi_source_model", "td3_scratch"):
         assert np.isfinite(rows[name]["pqr_mse"]) and rows[name]["duration_s"] > 0, name
-    assert set(rows["change_sweep"]) == {"x0", "x1"}
+    assert set(rows["change_sweep"]) == {"x0", "x1", "x1.25"}  # and the extrapolation beyond the training sizes
     assert rows["change_sweep"]["x0"]["deviation"] == 0.0 < rows["change_sweep"]["x1"]["deviation"]
     assert rows["change_sweep"]["x1"]["deviation"] == pytest.approx(rows["deviation"])
-    assert rows["change_sweep"]["x1"]["tl_td3"]["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-12)
+    # the sizes fly as one batch: the base policy's batched rows agree to rounding, not bit for bit
+    assert rows["change_sweep"]["x1"]["tl_td3"]["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-5)
     assert rows["change_sweep"]["x0"]["tl"]["pqr_mse"] == pytest.approx(rows["tl_nominal_target"]["pqr_mse"],
-                                                                        rel=1e-12)
+                                                                        rel=1e-5)
     assert 0.0 < rows["c_rl"] <= 1.0
     curve = json.loads((tmp_path / "plots" / "split_s.json").read_text())["curve"]
     assert curve and {"episode", "episode_reward", "q0"} <= set(curve[0])
@@ -291,7 +296,17 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert all({"pqr_mse", "completed"} <= set(e) for e in evaluations)
     best = max(evaluations, key=lambda e: (e["completed"], -e["pqr_mse"]))
     assert rows["kept_actor_of_step"] == best["timesteps"]
-    assert evaluations[0]["pqr_mse"] == pytest.approx(rows["tl"]["pqr_mse"], rel=1e-12)  # step 0: TL alone
+    # selected on the validation starts, reported on the test starts beside them
+    assert rows["selection"]["starts"] == project.adapt.validation_starts
+    assert rows["selection"]["pqr_mse_median"] == best["pqr_mse"]
+    assert rows["selection"]["completion_rate"] == best["completed"]
+    for policy in ("tl", "tl_td3"):
+        test = rows["test"][policy]
+        assert test["updated"]["of"] == 1 + project.evaluate.off_grid_trims + project.evaluate.perturbed_starts
+        assert test["demo"]["pqr_mse_median"] == pytest.approx(rows[policy]["pqr_mse"], rel=1e-12)
+    sizes = [d["size"] for d in rows["designs"]]  # every design trained or flown on, each measured once
+    assert sizes == sorted({*project.adapt.train_change, *project.adapt.change_sweep, 1.25})
+    assert all(0.0 < d["c_rl"] <= 1.0 for d in rows["designs"])
     scratch_card = json.loads((tmp_path / "models" / "adapt_scratch" / "split_s" / "card.json").read_text())
     learned = [e for e in scratch_card["evaluations"] if e["actor_moved"]]  # its zero actor is never kept
     assert learned and not scratch_card["evaluations"][0]["actor_moved"]
@@ -309,6 +324,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert rows_of["/training/split_s/td3_scratch/episode_reward"] == scratch_card["episodes"] + 1 > 1
     report = (tmp_path / "reports" / "adapt.md").read_text()
     assert "Measured deviation" in report and "| x1 |" in report and "Learning curve" in report
+    assert "| test: off-grid |" in report and "| selection (8) |" in report
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
     controller, card = load_policy(directory, reference, project.evaluate.sample_dt_s)
@@ -317,7 +333,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
                             project.evaluate, [PAPER_TRIM])[0]  # what `pilot eval --policy DIR` flies
     assert again.metrics["pqr_mse"] == pytest.approx(rows["tl_td3"]["pqr_mse"], rel=1e-9)
     td3 = residual.load_td3(directory, models_root=tmp_path / "models")  # the SB3 zip, hash-checked
-    obs = np.zeros((1, env.N_OBSERVATIONS), dtype=np.float32)
+    obs = np.zeros((1, project.adapt.env.n_observations), dtype=np.float32)
     actor, _ = residual.load_residual(directory)
     with torch.no_grad():
         assert torch.equal(td3.actor(torch.as_tensor(obs)), actor(torch.as_tensor(obs)))
@@ -349,17 +365,19 @@ from pilotcore.stages.project import load_params
 from pilotcore.learn import residual, vecenv
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.policy import load_model
+from pilotcore.maneuvers import SPLIT_S
 from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference
 
 params, base_dir, reference_file, checkpoint, out = sys.argv[1:6]
 project = load_params(Path(params))
-config = dataclasses.replace(project.adapt, timesteps=1200, warmup_steps=100, eval_every=200, critic_only_updates=200,
-                             net_arch=(32, 32), threads=1, buffer_size=5000, n_envs=4)
+config = dataclasses.replace(project.adapt, timesteps=2400, warmup_steps=100, eval_every=200, critic_only_updates=200,
+                             net_arch=(32, 32), threads=1, buffer_size=5000, n_envs=2)
 base = TorchPolicy(load_model(Path(base_dir))[0])
 reference = load_reference(Path(reference_file))
 updated = project.fleet
 make_env = lambda n, seed, sync: vecenv.ManeuverTrackingVecEnv(  # noqa: E731
-    lambda: make_aircraft("updated_target", updated), reference, [PAPER_TRIM], base, config.env, n, seed, sync)
+    lambda: make_aircraft("updated_target", updated), reference, [PAPER_TRIM], base, config.env, n, seed, sync,
+    criterion=SPLIT_S.criterion)
 model, curves, _ = residual.train(make_env, config, "kill-test", Path(checkpoint) if checkpoint != "-" else None,
                                   key="test", checkpoint_every_s=0.0)
 torch.save(model.policy.state_dict(), out)
@@ -387,7 +405,7 @@ def test_kill_minus_nine_mid_td3_training_then_resume_matches_uninterrupted(setu
     assert not (tmp_path / "resumed.pt").exists()
     state = torch.load(ckpt, weights_only=True)
     # held at the first common-restart checkpoint past step 300: that is the state on disk
-    assert not state["finished"] and state["num_timesteps"] == held["n"] and 300 <= held["n"] < 1200
+    assert not state["finished"] and state["num_timesteps"] == held["n"] and 300 <= held["n"] < 2400
     finished = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert finished.returncode == 0, finished.stderr[-2000:]
     assert f"resumed from {ckpt} at step {state['num_timesteps']}" in finished.stderr

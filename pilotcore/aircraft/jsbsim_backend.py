@@ -9,7 +9,12 @@ CG) the way a designer would: the model's XML is copied into a cache folder with
 and JSBSim loads that copy. Control-surface authority and actuator lag in the backend, between the normalised
 command and the model's own command properties, so they apply to any model: an authority below 1 is a smaller
 surface (or gearing) — less deflection per unit command and less travel — and a lag is a slower actuator in
-series with the model's own.
+series with the model's own. Each instance may carry its own design parameters (one JSBSim model for all), so
+one batch can fly the target and its changed versions side by side, each row exactly as if it flew alone.
+
+A trimmed instance can start perturbed (:meth:`JSBSimAircraft.perturb_instances`, drawn by :func:`perturbation`):
+its initial condition moved off the trim and re-initialised without trimming again, as the source's
+``pilotcore.evaluate.perturb.perturb_start`` moves the source's state.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import os
 import shutil
 import sys
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +68,12 @@ SURFACE_LIMITS_DEG = (25.0, 21.5, 30.0)
 0.375 and 0.524 rad), so that source and target tables read alike."""
 _SIGNS = np.array([sign for _, sign in _COMMANDS])
 _TRIM_TABS = (("fcs/pitch-trim-cmd-norm", 1), ("fcs/roll-trim-cmd-norm", 2), ("fcs/yaw-trim-cmd-norm", 3))
+_RATE_ICS = ("ic/p-rad_sec", "ic/q-rad_sec", "ic/r-rad_sec")
+
+PERTURB_ALPHA_DEG, PERTURB_PHI_DEG, PERTURB_RATES_RPS = 2.0, 10.0, 0.1
+"""Uniform half-widths of a perturbed start: angle of attack, bank, each body rate. The values of
+``pilotcore.evaluate.perturb`` (ALPHA_DEG, PHI_DEG, RATES_RPS), restated because the aircraft layer sits below
+the evaluation layer and must not import it (the import-linter contract in ``pyproject.toml``)."""
 
 
 @dataclass(frozen=True)
@@ -250,10 +261,25 @@ def new_fdm(params: TargetParams, vt_fps: float, h_ft: float) -> Any:
     return fdm
 
 
+def perturbation(seed: int, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The increments of ``n`` perturbed starts drawn from ``seed``, in the order and from the generator that
+    ``pilotcore.evaluate.perturb.perturb_start`` draws them for the source, so a seed moves both alike.
+
+    :return: ``alpha_rad`` (n,) within +-2 deg, ``phi_rad`` (n,) within +-10 deg, ``pqr_rps`` (n, 3) within
+        +-0.1 rad/s each — the arguments of :meth:`JSBSimAircraft.perturb_instances`.
+    """
+    rng = np.random.default_rng(seed)
+    alpha_rad = np.radians(rng.uniform(-PERTURB_ALPHA_DEG, PERTURB_ALPHA_DEG, n))
+    phi_rad = np.radians(rng.uniform(-PERTURB_PHI_DEG, PERTURB_PHI_DEG, n))
+    pqr_rps = rng.uniform(-PERTURB_RATES_RPS, PERTURB_RATES_RPS, (n, 3))
+    return alpha_rad, phi_rad, pqr_rps
+
+
 class JSBSimAircraft:
     """N independent JSBSim instances of one target; the same interface as :class:`SourceAircraft`.
 
-    :param params: which model and which design-parameter changes.
+    :param params: which model and which design-parameter changes; every instance's unless :meth:`reset_to` or
+        :meth:`reset_instances` gives an instance its own (same ``model`` and ``fbw_override``).
     :param dt_s: JSBSim's integration step (the model's default is 1/120 s).
     """
 
@@ -271,42 +297,133 @@ class JSBSimAircraft:
         self._psi = np.zeros(0)
         self._started_s = np.zeros(0)
         """Batch time at which each instance was last trimmed (its time column counts from there)."""
+        self._row_params: list[TargetParams] = []
+        self._authority = np.zeros((0, 4))
+        """Per instance, its :attr:`TargetParams.authority`: our command x this = the model's."""
+        self._lag_s = np.zeros(0)
+        """Per instance, its actuator lag's time constant, s (0: none)."""
+        self._as_trimmed = np.zeros(0, dtype=bool)
+        """Per instance: trimmed and neither stepped nor perturbed since (what :meth:`perturb_instances` needs)."""
 
     @property
     def n(self) -> int:
         return len(self._fdms)
 
-    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> FloatArray:
-        """Build and trim one instance per point (wings level); returns the first observation."""
+    @property
+    def row_params(self) -> list[TargetParams]:
+        """Each instance's design parameters (a copy of the list; ``self.params`` where none were given)."""
+        return list(self._row_params)
+
+    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike,
+                 params: Sequence[TargetParams] | None = None) -> FloatArray:
+        """Build and trim one instance per point (wings level); returns the first observation.
+
+        :param params: one :class:`TargetParams` per point, with this aircraft's ``model`` and ``fbw_override``
+            (None: ``self.params`` for every point).
+        """
         vt, h = np.broadcast_arrays(np.atleast_1d(np.asarray(vt_fps, float)), np.atleast_1d(np.asarray(h_ft, float)))
-        self._fdms = [None] * len(vt)
-        self._writes, self._reads = [[]] * len(vt), [[]] * len(vt)
-        self._model_commands, self._psi = np.zeros((len(vt), 4)), np.zeros(len(vt))
-        self.t_s, self._started_s = 0.0, np.zeros(len(vt))
-        self._build(range(len(vt)), vt, h)
-        self._commands = self._model_commands / self.params.authority
+        n = len(vt)
+        row_params = self._params_per_row(params, n)
+        self._fdms = [None] * n
+        self._writes, self._reads = [[]] * n, [[]] * n
+        self._model_commands, self._psi = np.zeros((n, 4)), np.zeros(n)
+        self.t_s, self._started_s = 0.0, np.zeros(n)
+        self._row_params, self._authority, self._lag_s = [self.params] * n, np.zeros((n, 4)), np.zeros(n)
+        self._as_trimmed = np.zeros(n, dtype=bool)
+        self._build(range(n), vt, h, row_params)
+        self._commands = self._model_commands / self._authority
         return self.observation()
 
-    def reset_instances(self, rows: npt.ArrayLike, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> None:
+    def reset_instances(self, rows: npt.ArrayLike, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike,
+                        params: Sequence[TargetParams] | None = None) -> None:
         """Build and trim the instances ``rows`` afresh at the points given (the others fly on); their time
-        column starts again at 0 and their held command is the new trim's."""
+        column starts again at 0 and their held command is the new trim's.
+
+        :param params: one :class:`TargetParams` per row, with this aircraft's ``model`` and ``fbw_override``
+            (None: ``self.params`` for every row).
+        """
         index = np.atleast_1d(np.asarray(rows, dtype=int))
         vt, h = np.broadcast_arrays(np.atleast_1d(np.asarray(vt_fps, float)), np.atleast_1d(np.asarray(h_ft, float)))
-        self._build(index, np.broadcast_to(vt, index.shape), np.broadcast_to(h, index.shape))
+        self._build(index, np.broadcast_to(vt, index.shape), np.broadcast_to(h, index.shape),
+                    self._params_per_row(params, len(index)))
         self._started_s[index] = self.t_s
-        self._commands[index] = self._model_commands[index] / self.params.authority
+        self._commands[index] = self._model_commands[index] / self._authority[index]
 
-    def _build(self, rows: Any, vt: FloatArray, h: FloatArray) -> None:
-        for i, v, a in zip(rows, vt, h, strict=True):
-            fdm = new_fdm(self.params, float(v), float(a))
+    def _params_per_row(self, params: Sequence[TargetParams] | None, n: int) -> list[TargetParams]:
+        """``params`` checked against this aircraft: one per row, one JSBSim model for all."""
+        if params is None:
+            return [self.params] * n
+        rows = list(params)
+        if len(rows) != n:
+            raise ValueError(f"params must hold one TargetParams per instance ({n}), got {len(rows)}")
+        for p in rows:
+            if (p.model, p.fbw_override) != (self.params.model, self.params.fbw_override):
+                raise ConfigError(f"{self.name}: every instance flies model={self.params.model} fbw_override="
+                                  f"{self.params.fbw_override}, got model={p.model} fbw_override={p.fbw_override}")
+        return rows
+
+    def _build(self, rows: Any, vt: FloatArray, h: FloatArray, params: list[TargetParams]) -> None:
+        for i, v, a, p in zip(rows, vt, h, params, strict=True):
+            fdm = new_fdm(p, float(v), float(a))
             fdm.set_dt(self.dt_s)
             manager = fdm.get_property_manager()
             self._fdms[i] = fdm
             self._writes[i] = [manager.get_node(prop) for prop, _ in _COMMANDS]
             self._reads[i] = [manager.get_node(prop) for _, prop in _STATE_PROPERTIES]
             self._model_commands[i] = np.array([node.get_double_value() for node in self._writes[i]]) * _SIGNS
-            psi = self._reads[i][5].get_double_value()
-            self._psi[i] = (psi + np.pi) % (2.0 * np.pi) - np.pi
+            self._row_params[i], self._authority[i], self._lag_s[i] = p, p.authority, p.actuator_lag_s
+            self._as_trimmed[i] = True
+            self._unwrap_psi_from(i)
+
+    def _unwrap_psi_from(self, i: int) -> None:
+        """Start instance ``i``'s heading unwrap at its heading now, in [-pi, pi)."""
+        psi = self._reads[i][5].get_double_value()
+        self._psi[i] = (psi + np.pi) % (2.0 * np.pi) - np.pi
+
+    def perturb_instances(self, rows: npt.ArrayLike, alpha_rad: npt.ArrayLike, phi_rad: npt.ArrayLike,
+                          pqr_rps: npt.ArrayLike) -> None:
+        """Start the trimmed instances ``rows`` perturbed: their initial condition is the trim's plus the
+        increments, re-initialised without trimming again (call after :meth:`reset_to` or
+        :meth:`reset_instances`, before :meth:`step`). Airspeed, altitude, pitch attitude, heading and the
+        commands stay the trim's, as on the source, whose ``perturb_start`` adds to alpha with theta held (so
+        the flight path tilts down by about the alpha increment); the time column stays 0.
+
+        :param rows: the instances (k,), each trimmed and neither stepped nor perturbed since.
+        :param alpha_rad: angle-of-attack increments (k,), rad.
+        :param phi_rad: bank-angle increments (k,), rad.
+        :param pqr_rps: body-rate increments P, Q, R (k, 3), rad/s (see :func:`perturbation`).
+        """
+        index = np.atleast_1d(np.asarray(rows, dtype=int))
+        if not self._as_trimmed[index].all():
+            raise ValueError(f"perturb_instances: rows {index[~self._as_trimmed[index]].tolist()} have been "
+                             "stepped or perturbed since their trim (reset them first)")
+        alpha = np.broadcast_to(np.asarray(alpha_rad, float), index.shape)
+        phi = np.broadcast_to(np.asarray(phi_rad, float), index.shape)
+        pqr = np.broadcast_to(np.asarray(pqr_rps, float), (*index.shape, 3))
+        for i, d_alpha, d_phi, d_pqr in zip(index, alpha, phi, pqr, strict=True):
+            self._perturb(int(i), float(d_alpha), float(d_phi), d_pqr)
+
+    def _perturb(self, i: int, d_alpha_rad: float, d_phi_rad: float, d_pqr_rps: FloatArray) -> None:
+        fdm, reads = self._fdms[i], self._reads[i]
+        trimmed = {column: node.get_double_value() for (column, _), node in zip(_STATE_PROPERTIES, reads, strict=True)}
+        # do_simple_trim leaves the IC as it was given (alpha and theta 0), so the trimmed state is copied in, in
+        # an order where each setter keeps what the earlier ones set: altitude before airspeed (which it would
+        # rescale were a Mach or calibrated airspeed the last speed set); ic/alpha-rad holds the (level) flight
+        # path and turns theta; ic/theta-rad and ic/phi-rad then hold the body velocity, so alpha stays and
+        # theta is the trim's, as the source's perturb_start adds to alpha with theta held.
+        fdm["ic/h-sl-ft"] = trimmed[ObsIndex.H_FT]
+        fdm["ic/vt-fps"] = trimmed[ObsIndex.VT_FPS]
+        fdm["ic/psi-true-rad"] = trimmed[ObsIndex.PSI_RAD]
+        fdm["ic/alpha-rad"] = trimmed[ObsIndex.ALPHA_RAD] + d_alpha_rad
+        fdm["ic/theta-rad"] = trimmed[ObsIndex.THETA_RAD]
+        fdm["ic/phi-rad"] = trimmed[ObsIndex.PHI_RAD] + d_phi_rad
+        for prop, column, increment in zip(_RATE_ICS, (ObsIndex.P_RPS, ObsIndex.Q_RPS, ObsIndex.R_RPS), d_pqr_rps,
+                                           strict=True):
+            fdm[prop] = trimmed[column] + float(increment)
+        with _quiet():
+            fdm.run_ic()
+        self._as_trimmed[i] = False
+        self._unwrap_psi_from(i)
 
     @property
     def trim_commands(self) -> FloatArray:
@@ -317,35 +434,42 @@ class JSBSimAircraft:
         self._commands = np.array(commands, dtype=np.float64).reshape(self.n, 4)
 
     def step(self, commands: FloatArray, n_steps: int = 1) -> None:
-        """Hold the normalised ``commands`` (N, 4) for ``n_steps`` JSBSim steps."""
+        """Hold the normalised ``commands`` (N, 4) for ``n_steps`` JSBSim steps, each instance through its own
+        authority and actuator lag."""
         if commands.shape != (self.n, 4):
             raise ValueError(f"commands must have shape {(self.n, 4)}, got {commands.shape}")
         self.hold(commands)
-        wanted = np.clip(commands, [0.0, -1.0, -1.0, -1.0], 1.0) * self.params.authority * _SIGNS
-        if self.params.actuator_lag_s > 0.0:
-            self._step_lagged(wanted, n_steps)
-        else:
-            for fdm, writes, row in zip(self._fdms, self._writes, wanted, strict=True):
-                for node, value in zip(writes, row, strict=True):
-                    node.set_double_value(float(value))
-                for _ in range(n_steps):
-                    fdm.run()
-            self._model_commands = wanted * _SIGNS
+        wanted = np.clip(commands, [0.0, -1.0, -1.0, -1.0], 1.0) * self._authority * _SIGNS
+        lagged = self._lag_s > 0.0
+        self._step_straight(np.flatnonzero(~lagged), wanted[~lagged], n_steps)
+        if lagged.any():
+            self._step_lagged(np.flatnonzero(lagged), wanted[lagged], n_steps)
+        self._as_trimmed[:] = False
         self.t_s += self.dt_s * n_steps
 
-    def _step_lagged(self, wanted: FloatArray, n_steps: int) -> None:
-        """Each JSBSim step moves the surface commands by the exact discrete first-order lag towards
-        ``wanted`` (the throttle goes straight through)."""
-        gain = 1.0 - np.exp(-self.dt_s / self.params.actuator_lag_s)
-        lagged = self._model_commands * _SIGNS
+    def _step_straight(self, rows: npt.NDArray[np.intp], wanted: FloatArray, n_steps: int) -> None:
+        """The instances ``rows`` without a lag: the model commanded ``wanted`` for all ``n_steps``."""
+        for i, row in zip(rows, wanted, strict=True):
+            for node, value in zip(self._writes[i], row, strict=True):
+                node.set_double_value(float(value))
+            for _ in range(n_steps):
+                self._fdms[i].run()
+        self._model_commands[rows] = wanted * _SIGNS
+
+    def _step_lagged(self, rows: npt.NDArray[np.intp], wanted: FloatArray, n_steps: int) -> None:
+        """Each JSBSim step moves the surface commands of the instances ``rows`` by the exact discrete
+        first-order lag towards ``wanted`` (the throttle goes straight through), each with its own time constant."""
+        # One scalar exp per instance, as for a batch of one, so a mixed batch rounds like separate aircraft.
+        gain = np.array([1.0 - np.exp(-self.dt_s / lag_s) for lag_s in self._lag_s[rows].tolist()])[:, None]
+        lagged = self._model_commands[rows] * _SIGNS
         for _ in range(n_steps):
             lagged[:, 0] = wanted[:, 0]
             lagged[:, 1:] += gain * (wanted[:, 1:] - lagged[:, 1:])
-            for fdm, writes, row in zip(self._fdms, self._writes, lagged, strict=True):
-                for node, value in zip(writes, row, strict=True):
+            for i, row in zip(rows, lagged, strict=True):
+                for node, value in zip(self._writes[i], row, strict=True):
                     node.set_double_value(float(value))
-                fdm.run()
-        self._model_commands = lagged * _SIGNS
+                self._fdms[i].run()
+        self._model_commands[rows] = lagged * _SIGNS
 
     def observation(self) -> FloatArray:
         obs = np.empty((self.n, N_OBSERVATION_COLUMNS))

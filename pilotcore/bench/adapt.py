@@ -28,7 +28,8 @@ from pilotcore.maneuvers.reference import load_reference, reference_path
 LEVERS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("the paper's TD3 table (C_RL 0.1), one environment", {
         "n_envs": 1, "updates_per_step": 1.0, "critic_only_updates": 0, "residual_penalty": 0.0,
-        "layer_norm_critic": False, "env.c_rl": 0.1, "env.integral_scale_rad": 0.0}),
+        "layer_norm_critic": False, "env.c_rl": 0.1, "env.integral_scale_rad": 0.0, "env.observation": "paper",
+        "env.reward": "paper", "gamma": 0.99, "restart": "eval", "n_step": 1}),
     ("+ C_RL by the rule from the measured deviation", {"env.c_rl": None}),
     ("+ 8 environments side by side", {"n_envs": 8}),
     ("+ 0.25 gradient steps per environment step", {"updates_per_step": 0.25}),
@@ -36,6 +37,9 @@ LEVERS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("+ residual penalty", {"residual_penalty": None}),
     ("+ LayerNorm critic", {"layer_norm_critic": True}),
     ("+ integrated rate errors observed", {"env.integral_scale_rad": 0.5}),
+    ("+ whole episodes, the completion observation and reward (no integrated errors)", {
+        "env.integral_scale_rad": 0.0, "restart": None, "env.observation": None, "env.reward": None, "gamma": None,
+        "n_step": None}),
 )
 """Each lever as the ``adapt`` fields it sets (``env.<name>`` for the environment's); None takes the configured
 value (or the default when the configuration leaves the lever off)."""
@@ -96,7 +100,8 @@ def bench(project: Any, maneuver_id: str, tl_models: Path, references: Path, tim
             return {"pqr_mse": run.metrics["pqr_mse"], "completed": run.completed}
 
         def environments(n: int, seed: int, sync: int, lever: residual.AdaptConfig = lever) -> Any:
-            return ManeuverTrackingVecEnv(plane, reference, [point], base, lever.env, n, seed, sync)
+            return ManeuverTrackingVecEnv(plane, reference, [point], base, lever.env, n, seed, sync,
+                                          criterion=maneuver.criterion)
 
         print(f"[bench adapt] {maneuver_id}: {name}", file=sys.stderr, flush=True)
         _, curves, seconds = residual.train(environments, lever, f"bench {maneuver_id} {index}", score=score)

@@ -7,6 +7,9 @@ is an Ornstein-Uhlenbeck process whose standard deviation decays per step (MATLA
 random warm-up (the first ``adapt.warmup_steps`` transitions only fill the replay buffer and are flown by the
 base policy plus the zero residual and noise).
 
+The critic's target uses the replay batch's own discounts (``adapt.n_step`` > 1: SB3's n-step returns), and
+``adapt.learner: tqc`` trains the same residual with sb3-contrib's TQC instead, at the same budget.
+
 A trained residual is stored as its actor's state dict (``actor.pt``, loaded with ``weights_only=True``) and a
 card with the SHA-256 of every file and of its base policy; the SB3 zip (``td3.zip``) is kept for inspection
 and is never unpickled by pilotcore.
@@ -32,6 +35,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import torch
+from sb3_contrib import TQC
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
@@ -54,14 +58,16 @@ from pilotcore.learn.env import (
     COMMAND_HIGH,
     COMMAND_LOW,
     N_OBSERVATIONS,
+    OBSERVATIONS,
+    REWARDS,
     EnvConfig,
-    ErrorIntegral,
-    observation_vector,
+    Observer,
 )
 from pilotcore.learn.policy import load_verified_state
 
 FloatArray = npt.NDArray[np.float64]
 ACTOR_FILE, CARD_FILE, SB3_FILE = "actor.pt", "card.json", "td3.zip"
+LEARNERS = ("td3", "tqc")
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,10 @@ class AdaptConfig:
     """Adam's step size for the actor and both critics."""
     gamma: float = 0.99
     """Discount factor per agent step (one ``env.period_s``)."""
+    n_step: int = 1
+    """Steps of reward summed into each critic target before bootstrapping (SB3's n-step replay buffer; each
+    sample carries its own discount, gamma to the steps it spans): the reference's end reaches the critic's
+    estimates n times faster."""
     batch_size: int = 128
     """Replay transitions per gradient step."""
     tau: float = 0.05
@@ -125,6 +135,38 @@ class AdaptConfig:
     """TD3 from scratch (the baseline without a base policy) needs the full authority."""
     change_sweep: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
     """Sizes of the design change (0: the target, 1: the updated target) TL and TL + TD3 are flown at."""
+    restart: str = "whole"
+    """When the ``n_envs`` copies restart together (what keeps a resumed run exact): ``whole``, at every
+    multiple of the reference's length, so every episode that starts there is flown whole; ``eval``, every
+    ``eval_every / n_envs`` steps (episodes longer than that are cut)."""
+    c_rl_rule: str = "slope"
+    """``slope``: ``clip(c_rl_per_deviation x D, c_rl_min, 1)``. ``shortfall``: the command the base policy lacks
+    on a design whose response is (1 - D) of the target's is D / (1 - D) of its own excursion from trim, so
+    ``clip(u x D / (1 - min(D, 0.9)), c_rl_min, 1)`` with u the base policy's largest surface excursion from
+    trim flying the maneuver on the target (measured)."""
+    c_rl_per_size: bool = True
+    """Each design along the change gets the C_RL of its own measured deviation (False: every design gets the
+    updated target's, as a residual trained for it alone would be flown)."""
+    train_change: tuple[float, ...] = ()
+    """Design-change sizes a training episode draws from, uniformly (empty: ``aircraft`` only)."""
+    train_vt_fps: tuple[float, float] = (0.0, 0.0)
+    """Airspeed range of the training trims, ft/s ((0, 0): the demo trim's)."""
+    train_h_ft: tuple[float, float] = (0.0, 0.0)
+    """Altitude range of the training trims, ft ((0, 0): the demo trim's)."""
+    perturbed_fraction: float = 0.0
+    """Share of training episodes started perturbed (alpha, bank, body rates as the evaluator's)."""
+    learner: str = "td3"
+    """The off-policy learner: ``td3`` (the paper's, with this config's changes) or ``tqc`` (sb3-contrib's
+    Truncated Quantile Critics at the same budget: its own entropy-driven exploration, the residual's mean
+    starting at zero with a standard deviation of ``noise_std``; no training checkpoints)."""
+    validation_starts: int = 0
+    """Checkpoints are chosen on this many seeded starts (trims in the training box, sizes of ``train_change``,
+    half perturbed) that the test starts never share (0: on the demo trim alone, as the paper's flow did)."""
+    validation_on_updated: bool = False
+    """Two of every three validation starts on the updated target itself (size 1), the third on a training size
+    (False: every one on a training size)."""
+    validation_seed: int = 31
+    """Seeds the validation starts (fixed: every training seed is selected on the same starts)."""
     seed: int = 0
     """Seeds torch, SB3's TD3, the exploration noise and the environments' trims."""
     threads: int = 2
@@ -137,8 +179,11 @@ class AdaptConfig:
 
     @property
     def sync_every(self) -> int:
-        """Steps of the batch between two common restarts of all copies (0: one copy, it never needs one)."""
-        return self.eval_every // self.n_envs if self.n_envs > 1 else 0
+        """Steps of the batch between two common restarts of all copies (0: one copy, it never needs one; -1:
+        the reference's length, see ``restart``)."""
+        if self.n_envs == 1:
+            return 0
+        return -1 if self.restart == "whole" else self.eval_every // self.n_envs
 
     def validate(self, where: str) -> None:
         if self.warmup_steps < 0:
@@ -154,7 +199,7 @@ class AdaptConfig:
         if any(not 0.0 <= size <= 2.0 for size in self.change_sweep):
             raise ConfigError(f"{where}.change_sweep: sizes must be in [0, 2], got {list(self.change_sweep)}")
         for name in ("timesteps", "batch_size", "policy_delay", "target_update_interval", "buffer_size", "threads",
-                     "eval_every", "n_envs"):
+                     "eval_every", "n_envs", "n_step"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{where}.{name}: must be >= 1, got {getattr(self, name)}")
         if self.eval_every % self.n_envs:
@@ -162,6 +207,18 @@ class AdaptConfig:
                               f"{self.eval_every}")
         if not 0.0 < self.updates_per_step <= 16.0:
             raise ConfigError(f"{where}.updates_per_step: must be in (0, 16], got {self.updates_per_step}")
+        for name, value, allowed in (("restart", self.restart, ("whole", "eval")),
+                                     ("c_rl_rule", self.c_rl_rule, ("slope", "shortfall")),
+                                     ("learner", self.learner, LEARNERS),
+                                     ("env.observation", self.env.observation, OBSERVATIONS),
+                                     ("env.reward", self.env.reward, REWARDS)):
+            if value not in allowed:
+                raise ConfigError(f"{where}.{name}: expected one of {', '.join(allowed)}, got {value!r}")
+        if any(not 0.0 <= size <= 2.0 for size in self.train_change) or not 0.0 <= self.perturbed_fraction <= 1.0:
+            raise ConfigError(f"{where}: train_change sizes must be in [0, 2] and perturbed_fraction in [0, 1], got "
+                              f"{list(self.train_change)}, {self.perturbed_fraction}")
+        if self.validation_starts < 0:
+            raise ConfigError(f"{where}.validation_starts: must be >= 0, got {self.validation_starts}")
         if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"{where}: gamma must be in (0, 1) and tau in (0, 1], got {self.gamma}, {self.tau}")
 
@@ -227,7 +284,8 @@ class ResidualTD3(TD3):
                 next_actions = (self.actor_target(batch.next_observations) + smoothing).clamp(-1.0, 1.0)
                 next_q = torch.min(torch.cat(self.critic_target(batch.next_observations, next_actions), dim=1),
                                    dim=1, keepdim=True).values
-                target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * next_q
+                discounts = batch.discounts if batch.discounts is not None else self.gamma
+                target_q = batch.rewards + (1.0 - batch.dones) * discounts * next_q
             critic_loss = sum(functional.mse_loss(q, target_q) for q in self.critic(batch.observations, batch.actions))
             assert isinstance(critic_loss, torch.Tensor)
             self.critic.optimizer.zero_grad()
@@ -339,16 +397,20 @@ class CurveCallback(BaseCallback):
         if self.eval_env is None and self.score is None:
             return
         model: Any = self.model
-        found = self.score(model.actor.mu) if self.score is not None else self._episode()
-        first_update = (model.critic_only_updates // model.policy_delay + 1) * model.policy_delay
+        found = self.score(deterministic_actor(model)) if self.score is not None else self._episode()
+        delay, warm = getattr(model, "policy_delay", 1), getattr(model, "critic_only_updates", 0)
+        first_update = (warm // delay + 1) * delay
         evaluation: dict[str, Any] = {"timesteps": self.num_timesteps, "actor_moved": model._n_updates >= first_update,
                                       **found}
         self.evaluations.append(evaluation)
         if (self.keep_start or evaluation["actor_moved"]) and (self._best is None
                                                                 or self._rank(evaluation) > self._best[0]):
             self._best = (self._rank(evaluation), {k: v.detach().clone() for k, v in model.actor.state_dict().items()})
-        said = (f"PQR-MSE {evaluation['pqr_mse']:.3g}, {'completed' if evaluation['completed'] else 'not completed'}"
-                if self.score is not None else f"return {evaluation['eval_reward']:.3f}")
+        completed = evaluation.get("completed")
+        ending = (f"completed {completed:.0%}" if isinstance(completed, float) else
+                  "completed" if completed else "not completed")
+        said = (f"PQR-MSE {evaluation['pqr_mse']:.3g}, {ending}" if self.score is not None
+                else f"return {evaluation['eval_reward']:.3f}")
         print(f"[{self.label}] evaluation at step {self.num_timesteps}/{self.total}: {said}", file=sys.stderr,
               flush=True)
 
@@ -380,12 +442,11 @@ class CurveCallback(BaseCallback):
             with torch.no_grad():
                 obs = torch.as_tensor(self._first_obs[i : i + 1], dtype=torch.float32)
                 model: Any = self.model
-                q0 = float(model.critic.q1_forward(obs, model.actor(obs)).mean())
+                q0 = first_value(model, obs)
             info = self.locals["infos"][i]
             self.rows.append({"episode": len(self.rows) + 1, "timesteps": self.num_timesteps,
                               "episode_reward": float(self._returns[i]), "episode_length": int(self._lengths[i]),
-                              "q0": q0, "completed_reference": float(bool(info.get("TimeLimit.truncated", False)
-                                                                         or not info.get("reason")))})
+                              "q0": q0, "completed_reference": float(bool(info.get("completed_reference", False)))})
             self._first_obs[i] = new_obs[i]
             self._returns[i], self._lengths[i] = 0.0, 0
         if dones.any():
@@ -413,6 +474,53 @@ def rank_of(scored: bool) -> Callable[[dict[str, Any]], tuple[float, ...]]:
     return lambda e: (e["eval_reward"],)
 
 
+class ResidualTQC(TQC):
+    """sb3-contrib's TQC whose warm-up flies the actor (the base policy plus the residual's own exploration)
+    instead of uniformly random actions, as :class:`ResidualTD3`'s does."""
+
+    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
+                       n_envs: int = 1) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+        return super()._sample_action(0, action_noise, n_envs)
+
+
+def deterministic_actor(model: Any) -> nn.Module:
+    """The learner's deterministic residual as the network of :func:`actor_network` (TD3's ``mu``; TQC's mean
+    layers, squashed)."""
+    if isinstance(model, TD3):
+        return model.actor.mu
+    actor = model.actor
+    return nn.Sequential(*actor.latent_pi, actor.mu, nn.Tanh())
+
+
+def first_value(model: Any, obs: torch.Tensor) -> float:
+    """The critic's value of the actor's action at ``obs`` (TD3: Q1; TQC: the mean of every quantile)."""
+    action = deterministic_actor(model)(obs)
+    if isinstance(model, TD3):
+        return float(model.critic.q1_forward(obs, action).mean())
+    return float(model.critic(obs, action).mean())
+
+
+def make_learner(env: Any, config: AdaptConfig) -> Any:
+    """:func:`make_td3`, or for ``config.learner`` tqc the same budget in sb3-contrib's TQC."""
+    if config.learner == "td3":
+        return make_td3(env, config)
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(torch_threads(config.threads))
+    model = ResidualTQC("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
+                        learning_starts=config.warmup_steps, batch_size=config.batch_size, tau=config.tau,
+                        gamma=config.gamma, train_freq=1, gradient_steps=config.gradient_steps, n_steps=config.n_step,
+                        target_update_interval=config.target_update_interval,
+                        policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, device="cpu", verbose=0)
+    actor: Any = model.actor
+    with torch.no_grad():
+        actor.mu.weight.zero_()
+        actor.mu.bias.zero_()
+        actor.log_std.weight.zero_()
+        actor.log_std.bias.fill_(float(np.log(config.noise_std)))
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     torch.manual_seed(config.seed)
     torch.set_num_threads(torch_threads(config.threads))
@@ -421,7 +529,7 @@ def make_td3(env: Any, config: AdaptConfig) -> ResidualTD3:
     policy = LayerNormTD3Policy if config.layer_norm_critic else "MlpPolicy"
     model = ResidualTD3(policy, env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
                         learning_starts=config.warmup_steps, batch_size=config.batch_size, tau=config.tau,
-                        gamma=config.gamma, train_freq=1, gradient_steps=config.gradient_steps,
+                        gamma=config.gamma, train_freq=1, gradient_steps=config.gradient_steps, n_steps=config.n_step,
                         action_noise=noise, policy_delay=config.policy_delay,
                         target_update_interval=config.target_update_interval,
                         critic_only_updates=config.critic_only_updates, residual_penalty=config.residual_penalty,
@@ -447,7 +555,9 @@ def train(make_env: Callable[[int, int, int], Any], config: AdaptConfig, label: 
     uninterrupted run. ``key`` names what the run depends on beyond ``config`` and ``label`` (base policy,
     aircraft, reference).
     """
-    model = make_td3(make_env(config.n_envs, config.seed, config.sync_every), config)
+    model = make_learner(make_env(config.n_envs, config.seed, config.sync_every), config)
+    if config.learner != "td3":
+        checkpoint = None
     callback = CurveCallback(label, config.timesteps, make_env(1, config.seed, 0) if score is None else None,
                              config.eval_every, score, keep_start)
     run_key = checkpoint_store.run_key([dataclasses.asdict(config), label, key,
@@ -591,7 +701,7 @@ class ResidualWeights:
 
 def residual_weights(model: TD3) -> ResidualWeights:
     """What of a trained TD3 is saved: the actor's state dict and SB3's zip."""
-    return ResidualWeights(model.actor.mu.state_dict(), td3_zip_bytes(model))
+    return ResidualWeights(deterministic_actor(model).state_dict(), td3_zip_bytes(model))
 
 
 def save_weights(weights: ResidualWeights, directory: Path, card: dict[str, Any]) -> Path:
@@ -635,14 +745,17 @@ def load_td3(directory: Path, models_root: Path = Path("models")) -> TD3:
 
 
 class ResidualController:
-    """Base policy + ``c_rl`` x residual actor as an evaluator :class:`Controller` (the same observation and
-    timing as :class:`pilotcore.learn.env.ManeuverTrackingEnv`); a None base holds the trim command."""
+    """Base policy + C_RL x residual actor as an evaluator :class:`Controller` (the same observation and
+    timing as :class:`pilotcore.learn.vecenv.ManeuverTrackingVecEnv`); a None base holds the trim command.
+    ``c_rl`` gives each aircraft row its own C_RL (None: ``config.c_rl`` for all)."""
 
-    def __init__(self, base_policy: Any, actor: nn.Module | None, reference: FloatArray, config: EnvConfig) -> None:
+    def __init__(self, base_policy: Any, actor: nn.Module | None, reference: FloatArray, config: EnvConfig,
+                 c_rl: Any = None) -> None:
         self.base = WindowPolicyController(base_policy, config.period_s) if base_policy is not None else None
         self.actor, self.raw_reference, self.config = actor, reference, config
+        self.c_rl_rows = None if c_rl is None else np.asarray(c_rl, dtype=np.float64)
         self.every, self.n_steps, self.step = 1, 1, 0
-        self.integral = ErrorIntegral(config, 0)
+        self.observer = Observer(config, 0)
         self.held = np.zeros((0, 4))
         self.trim = np.zeros((0, 4))
 
@@ -654,7 +767,12 @@ class ResidualController:
             self.base.reset(aircraft)
         self.trim = aircraft.trim_commands
         self.held = self.trim.copy()
-        self.integral = ErrorIntegral(self.config, aircraft.n)
+        self.observer = Observer(self.config, aircraft.n)
+        if self.c_rl_rows is not None:
+            if len(self.c_rl_rows) != aircraft.n:
+                raise ValueError(f"c_rl: {len(self.c_rl_rows)} values for {aircraft.n} aircraft")
+            self.observer.c_rl[:] = self.c_rl_rows
+        self.observer.start(aircraft.observation())
         self.step = 0
 
     def __call__(self, aircraft: Any, omega_ref: FloatArray, omega_dot_ref: FloatArray, throttle_ref: FloatArray,
@@ -666,35 +784,47 @@ class ResidualController:
         if self.step % self.every == 0:
             obs = aircraft.observation()
             if self.step > 0:
-                self.integral.add(omega_ref, obs, self.every * dt_s)
+                self.observer.add_period(omega_ref, obs, self.every * dt_s)
             progress = (self.step // self.every) / self.n_steps
             if self.actor is None:
                 residual = np.zeros_like(base)
             else:
-                vectors = np.stack([observation_vector(obs[i], omega_ref[i], base[i], progress,
-                                                       self.integral.scaled(i)) for i in range(len(obs))])
+                vectors = self.observer.vectors(obs, omega_ref, base, np.full(len(obs), progress))
                 with torch.no_grad():
                     residual = self.actor(torch.as_tensor(vectors)).numpy().astype(np.float64)
-            self.held = np.clip(base + self.config.c_rl * residual, COMMAND_LOW, COMMAND_HIGH)
+            self.held = np.clip(base + self.observer.c_rl[:, None] * residual, COMMAND_LOW, COMMAND_HIGH)
+        self.observer.advance(omega_ref, dt_s)
         self.step += 1
         return self.held, np.ones(len(self.held))
 
 
-def c_rl_for(deviation: float, config: AdaptConfig) -> float:
-    """C_RL by the paper's rule from the measured deviation of the dynamics (``env.c_rl`` when the rule is off)."""
+def c_rl_for(deviation: float, config: AdaptConfig, excursion: float = 1.0) -> float:
+    """C_RL by ``config.c_rl_rule`` from the measured deviation of the dynamics (``env.c_rl`` when
+    ``c_rl_per_deviation`` is 0 under the slope rule); ``excursion``: the base policy's largest surface command
+    excursion from trim (the shortfall rule's u)."""
+    if config.c_rl_rule == "shortfall":
+        return float(np.clip(excursion * deviation / (1.0 - min(deviation, 0.9)), config.c_rl_min, 1.0))
     if config.c_rl_per_deviation == 0.0:
         return config.env.c_rl
     return float(np.clip(config.c_rl_per_deviation * deviation, config.c_rl_min, 1.0))
 
 
-def measured_c_rl(fleet: Any, config: AdaptConfig, vt_fps: float, h_ft: float) -> dict[str, Any]:
+def c_rl_rule(config: AdaptConfig, excursion: float = 1.0) -> str:
+    """:func:`c_rl_for`'s rule in words."""
+    if config.c_rl_rule == "shortfall":
+        return f"clip({excursion:.3g} x deviation / (1 - deviation), {config.c_rl_min:g}, 1)"
+    return ("fixed: adapt.env.c_rl" if config.c_rl_per_deviation == 0.0 else
+            f"clip({config.c_rl_per_deviation:g} x deviation, {config.c_rl_min:g}, 1)")
+
+
+def measured_c_rl(fleet: Any, config: AdaptConfig, vt_fps: float, h_ft: float, excursion: float = 1.0
+                  ) -> dict[str, Any]:
     """The deviation of ``config.aircraft``'s dynamics from the target's at the trim (vt_fps, h_ft), per surface
     and overall, and the C_RL :func:`c_rl_for` gives for it, with the rule in words."""
     deviation = dynamics_deviation(fleet.targets["target"], fleet.targets[config.aircraft],
                                    Probe(vt_fps=vt_fps, h_ft=h_ft))
-    return {**deviation, "c_rl": c_rl_for(deviation["deviation"], config),
-            "rule": "fixed: adapt.env.c_rl" if config.c_rl_per_deviation == 0.0 else
-            f"clip({config.c_rl_per_deviation:g} x deviation, {config.c_rl_min:g}, 1)"}
+    return {**deviation, "c_rl": c_rl_for(deviation["deviation"], config, excursion),
+            "rule": c_rl_rule(config, excursion)}
 
 
 def replace_env(config: AdaptConfig, **changes: Any) -> AdaptConfig:

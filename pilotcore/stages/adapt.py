@@ -1,11 +1,13 @@
 """Stage ``adapt``: residual TD3 on the updated target, beside the baselines a user would try instead.
 
-Per maneuver: the deviation of the updated target's dynamics from the target's is measured and sets C_RL
-(the paper's rule); TD3 trains a residual on top of the frozen TL policy (``models/tl/<maneuver>``) on
-``adapt.aircraft`` (the updated target) from the demo's trim, ``adapt.n_envs`` copies side by side; then, all
-on the updated target at that trim, the TL policy alone, TL + TD3, the source-model NDI (no learning) and TD3
-from scratch at the same budget are flown through the common evaluator, with the TL policy on the nominal
-target as the yardstick; and TL vs TL + TD3 over the size of the design change (:func:`change_table`).
+Per maneuver (:func:`train_tl_td3`): the deviation of each design along the change from the target to
+``adapt.aircraft`` is measured and sets its C_RL (``adapt.c_rl_rule``); TD3 trains a residual on top of the
+frozen TL policy (``models/tl/<maneuver>``), ``adapt.n_envs`` copies side by side, each episode a whole
+reference on a design of ``adapt.train_change`` from a trim of the training box (:mod:`pilotcore.learn.starts`);
+the actor kept is the best on the validation starts. Then TD3 from scratch at the same budget, and every policy
+is flown: at the demo trim (TL on the nominal target as the yardstick, TL, TL + TD3, the source-model NDI, TD3
+from scratch), from the test starts that neither training nor selection saw (:func:`test_flights`), and along
+the design change, each size at its own C_RL (:func:`change_table`).
 
 :func:`run_maneuver` and :func:`run` compute all of it and write nothing but TD3's training checkpoints (a killed
 stage resumes each training run where it stopped); :func:`write` writes the models, recordings, metrics, report
@@ -21,20 +23,19 @@ from pathlib import Path
 from typing import Any
 
 from pilotcore import maneuvers
-from pilotcore.aircraft.change import Probe, differences, dynamics_deviation, scaled_change
+from pilotcore.aircraft.change import Probe, differences
 from pilotcore.aircraft.factory import make_aircraft
-from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft
 from pilotcore.control.ndi import SourceModelNDI
 from pilotcore.data.io import atomic_path, write_json
 from pilotcore.data.schema import ReferenceIndex
 from pilotcore.evaluate.figures import plot_trajectories
 from pilotcore.evaluate.rollout import Rollout, WindowPolicyController, eval_record, fly_point
-from pilotcore.learn import residual
+from pilotcore.learn import residual, starts
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT, run_key
 from pilotcore.learn.env import ENV_ID
 from pilotcore.learn.policy import load_model
-from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
+from pilotcore.learn.vecenv import ManeuverTrackingVecEnv, Starts
 from pilotcore.maneuvers import Maneuver
 from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.record import entity_name, write_curves, write_recording
@@ -111,6 +112,13 @@ class AdaptManeuver:
     """:func:`change_table` of TL and TL + TD3 along the design change."""
     runs: dict[str, Rollout]
     """Every flight by name, for the recording and the figures."""
+    test: dict[str, dict[str, Any]]
+    """:func:`test_flights`: per policy (``tl``, ``tl_td3``) and test set, the completion and PQR-MSE summary."""
+    selection: dict[str, Any]
+    """The kept actor's score on the starts it was selected on (``starts``, ``completion_rate``,
+    ``pqr_mse_median``)."""
+    designs: list[dict[str, float]]
+    """Every design flown or trained on: size, measured deviation, C_RL."""
 
     def metrics(self, recording: Path) -> dict[str, Any]:
         """This maneuver's part of ``metrics/adapt.json``."""
@@ -123,8 +131,9 @@ class AdaptManeuver:
                 "td3_scratch_summary": self.scratch_learned["summary"],
                 "deviation": self.c_rl["deviation"], "c_rl": self.c_rl["c_rl"],
                 "tl_td3_vs_tl_nominal": rows["tl_td3"]["pqr_mse"] / rows["tl_nominal_target"]["pqr_mse"],
+                "selection": self.selection, "test": self.test, "designs": self.designs,
                 "change_sweep": {f"x{row['size']:g}": {
-                    "deviation": row["deviation"],
+                    "deviation": row["deviation"], "c_rl": row["c_rl"],
                     **{name: {"completed": row[name]["completed"], "pqr_mse": row[name]["pqr_mse"]}
                        for name in ("tl", "tl_td3")}} for row in self.change_sweep}}
 
@@ -141,54 +150,120 @@ class AdaptResult:
         return {m: r.metrics(recording) for m, r in self.maneuvers.items()}
 
 
-def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) -> AdaptManeuver:
-    """C_RL from the measured deviation, TD3 on top of the TL policy and from scratch, then every policy flown
-    on the updated target at the demo trim and along the design change."""
-    measured = residual.measured_c_rl(project.fleet, project.adapt, project.sweep.demo_vt_fps,
-                                      project.sweep.demo_h_ft)
-    config: residual.AdaptConfig = residual.replace_env(project.adapt, c_rl=measured["c_rl"])
+@dataclass(frozen=True)
+class Trained:
+    """TL + TD3 trained on one maneuver, and what flying and judging it needs."""
+
+    maneuver: Maneuver
+    """The maneuver."""
+    reference: Any
+    """Its reference at the demo trim."""
+    base: TorchPolicy
+    """The frozen TL policy."""
+    nominal_run: Rollout
+    """TL on the nominal target at the demo trim (the yardstick)."""
+    designs: starts.Designs
+    """The designs along the change, with their deviations and C_RL."""
+    measured: dict[str, Any]
+    """The updated target's measured deviation per surface, its C_RL and the rule."""
+    config: residual.AdaptConfig
+    """``adapt`` with the updated target's C_RL."""
+    model: Any
+    """The trained TD3 holding the kept actor."""
+    curves: dict[str, Any]
+    """``episodes`` and ``evaluations`` of the training."""
+    seconds: float
+    """Training wall time, s."""
+    card: dict[str, Any]
+    """The residual's model card."""
+
+    def selection(self) -> dict[str, Any]:
+        """The kept actor's score on the starts it was chosen on."""
+        kept = residual.kept_evaluation(self.curves["evaluations"], scored=True)
+        return {"starts": max(1, self.config.validation_starts), "kept_actor_of_step": kept["timesteps"],
+                "completion_rate": float(kept["completed"]), "pqr_mse_median": kept["pqr_mse"]}
+
+
+def train_tl_td3(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) -> Trained:
+    """C_RL from the measured deviation, then TD3 on top of the TL policy, its actor chosen on the validation
+    starts (on the demo trim when ``adapt.validation_starts`` is 0)."""
     maneuver = maneuvers.get(maneuver_id)
     reference = load_reference(reference_path(inputs.references, project.sweep.demo_trim, maneuver_id))
     point = project.sweep.demo_trim
     base_dir = inputs.tl_models / maneuver_id
     base_model, base_card = load_model(base_dir)
     base = TorchPolicy(base_model)
-
-    def plane() -> Any:
-        return make_aircraft(config.aircraft, project.fleet)
-
-    def environments(policy: Any, env: Any) -> Any:
-        return lambda n, seed, sync: ManeuverTrackingVecEnv(plane, reference, [point], policy, env, n, seed, sync)
+    nominal_run = _fly(make_aircraft("target", project.fleet),
+                       WindowPolicyController(base, project.evaluate.sample_dt_s), reference, maneuver, project, point)
+    excursion = starts.command_excursion(nominal_run)
+    designs = _designs(project, excursion)
+    measured = {**residual.measured_c_rl(project.fleet, project.adapt, point[0], point[1], excursion),
+                "excursion": excursion}
+    config: residual.AdaptConfig = residual.replace_env(project.adapt, c_rl=measured["c_rl"])
+    vt_box, h_box = starts.training_box(config, point)
+    training = (Starts(vt_box, h_box, tuple(designs(size) for size in config.train_change), config.perturbed_fraction)
+                if config.train_change or (vt_box, h_box) != ((point[0],) * 2, (point[1],) * 2) else None)
+    validation = starts.validation_starts(config, point)
 
     def score(actor: Any) -> dict[str, Any]:
-        run = _fly(plane(), residual.ResidualController(base, actor, reference, config.env), reference, maneuver,
-                   project, point)
-        return {"pqr_mse": run.metrics["pqr_mse"], "completed": run.completed}
+        if not validation:
+            run = _fly(make_aircraft(config.aircraft, project.fleet),
+                       residual.ResidualController(base, actor, reference, config.env), reference, maneuver, project,
+                       point)
+            return {"pqr_mse": run.metrics["pqr_mse"], "completed": run.completed}
+        found = starts.summary(starts.fly_starts(validation, designs, _residual(base, actor, reference, config.env),
+                                                 reference, maneuver, project.evaluate))
+        return {"pqr_mse": found["pqr_mse_median"], "completed": found["completion_rate"]}
 
-    depends = run_key([base_card["weights_sha256"], repr(project.aircraft), dataclasses.asdict(project.evaluate),
-                       point], reference)
-
-    def at(name: str) -> Path | None:
-        return inputs.checkpoints / f"{maneuver_id}-{name}.pt" if inputs.checkpoints is not None else None
-
-    model, curves, seconds = residual.train(environments(base, config.env), config, f"adapt {maneuver_id}",
-                                            at("tl_td3"), depends, score=score)
-    curve = curves["episodes"]
+    checkpoint = inputs.checkpoints / f"{maneuver_id}-tl_td3.pt" if inputs.checkpoints is not None else None
+    model, curves, seconds = residual.train(_environments(project, reference, maneuver, base, config.env, training),
+                                            config, f"adapt {maneuver_id}", checkpoint,
+                                            _depends(project, base_card, reference), score=score)
     kept = residual.kept_evaluation(curves["evaluations"], scored=True)["timesteps"]
     card = {"stage": "adapt", "maneuver": maneuver_id, "aircraft": config.aircraft, "env_id": ENV_ID,
             "base": {"path": str(base_dir), "weights_sha256": base_card["weights_sha256"]},
             "env": dataclasses.asdict(config.env), "net_arch": list(config.net_arch),
-            "params": dataclasses.asdict(config), "c_rl": measured, "trim": list(point), "train_seconds": seconds,
-            "steps_per_s": config.timesteps / seconds, "episodes": len(curve),
-            "evaluations": curves["evaluations"], "kept_actor_of_step": kept}
-    weights = residual.residual_weights(model)
-
+            "params": dataclasses.asdict(config), "c_rl": measured, "c_rl_by_size": designs.table(),
+            "trim": list(point), "train_seconds": seconds, "steps_per_s": config.timesteps / seconds,
+            "episodes": len(curves["episodes"]), "evaluations": curves["evaluations"], "kept_actor_of_step": kept}
     print(f"[adapt {maneuver_id}] TD3 {config.timesteps:,} steps in {seconds:.0f} s "
           f"({config.timesteps / seconds:.0f} env steps/s)", file=sys.stderr, flush=True)
+    return Trained(maneuver, reference, base, nominal_run, designs, measured, config, model, curves, seconds, card)
+
+
+def _environments(project: ProjectParams, reference: Any, maneuver: Maneuver, policy: Any, env: Any,
+                  task: Starts | None) -> Any:
+    """``make_env(n, seed, sync)`` of :func:`pilotcore.learn.residual.train` on ``adapt.aircraft``."""
+    point = project.sweep.demo_trim
+
+    def plane() -> Any:
+        return make_aircraft(project.adapt.aircraft, project.fleet)
+
+    return lambda n, seed, sync: ManeuverTrackingVecEnv(plane, reference, [point], policy, env, n, seed, sync,
+                                                        starts=task, criterion=maneuver.criterion)
+
+
+def _depends(project: ProjectParams, base_card: dict[str, Any], reference: Any) -> str:
+    """What a training run depends on beyond its config (the key of its checkpoint)."""
+    return run_key([base_card["weights_sha256"], repr(project.aircraft), dataclasses.asdict(project.evaluate),
+                    project.sweep.demo_trim], reference)
+
+
+def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) -> AdaptManeuver:
+    """:func:`train_tl_td3`, TD3 from scratch at the same budget, then every policy flown on the updated target
+    at the demo trim, on the test starts and along the design change."""
+    trained = train_tl_td3(project, maneuver_id, inputs)
+    maneuver, reference, base, config = trained.maneuver, trained.reference, trained.base, trained.config
+    model, curves, card = trained.model, trained.curves, trained.card
+    curve, kept = curves["episodes"], card["kept_actor_of_step"]
+    base_card = {"weights_sha256": card["base"]["weights_sha256"]}
+    weights = residual.residual_weights(model)
+
     scratch_config = residual.replace_env(config, c_rl=config.scratch_c_rl)
+    scratch_checkpoint = inputs.checkpoints / f"{maneuver_id}-td3_scratch.pt" if inputs.checkpoints else None
     scratch, scratch_curves, scratch_seconds = residual.train(
-        environments(None, scratch_config.env), scratch_config, f"td3-scratch {maneuver_id}", at("td3_scratch"),
-        depends, keep_start=False)
+        _environments(project, reference, maneuver, None, scratch_config.env, None), scratch_config,
+        f"td3-scratch {maneuver_id}", scratch_checkpoint, _depends(project, base_card, reference), keep_start=False)
     scratch_curve = scratch_curves["episodes"]
     scratch_kept = residual.kept_evaluation(scratch_curves["evaluations"], scored=False, keep_start=False)["timesteps"]
     scratch_weights = residual.residual_weights(scratch)
@@ -198,28 +273,63 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) 
                     "kept_actor_of_step": scratch_kept}
 
     actor = weights.actor(config.net_arch, config.env)
-    runs = _flights(project, config, base, reference, maneuver, {
+    runs = {"tl_nominal_target": trained.nominal_run, **_flights(project, config, base, reference, maneuver, {
         "tl_td3": residual.ResidualController(base, actor, reference, config.env),
         "td3_scratch": residual.ResidualController(
-            None, scratch_weights.actor(config.net_arch, scratch_config.env), reference, scratch_config.env)})
+            None, scratch_weights.actor(config.net_arch, scratch_config.env), reference, scratch_config.env)})}
     rows = {name: eval_record(run, maneuver_id, "target" if name == "tl_nominal_target" else config.aircraft, name,
                               "") for name, run in runs.items()}
     reference_s = float(reference[-1, ReferenceIndex.T_S] - reference[0, ReferenceIndex.T_S])
     scratch_learned = scratch_summary(scratch_curves["evaluations"], scratch_kept, runs["td3_scratch"], reference_s)
-    table = change_table(project, maneuver_id, base, reference, (actor, config.env), runs)
-    return AdaptManeuver(weights, card, scratch_weights, scratch_card, rows, measured, curve, scratch_curve,
-                         curves["evaluations"], kept, scratch_kept, scratch_learned, table, runs)
+    designs = trained.designs
+    test = test_flights(project, maneuver, base, reference, (actor, config.env), designs, runs)
+    table = change_table(project, maneuver_id, base, reference, (actor, config.env), runs, designs=designs)
+    return AdaptManeuver(weights, card, scratch_weights, scratch_card, rows, trained.measured, curve, scratch_curve,
+                         curves["evaluations"], kept, scratch_kept, scratch_learned, table, runs, test,
+                         trained.selection(), designs.table())
+
+
+def _designs(project: ProjectParams, excursion: float) -> starts.Designs:
+    """The designs along the change from the target to ``adapt.aircraft``, measured at the demo trim."""
+    point = project.sweep.demo_trim
+    return starts.Designs(project.fleet.targets["target"], project.fleet.targets[project.adapt.aircraft],
+                          project.adapt, Probe(vt_fps=point[0], h_ft=point[1]), excursion)
+
+
+def _residual(base: Any, actor: Any, reference: Any, env: Any) -> Any:
+    """A factory of TL + the residual as a controller, given each aircraft row's C_RL."""
+    return lambda c_rl: residual.ResidualController(base, actor, reference, env, c_rl)
+
+
+def test_flights(project: ProjectParams, maneuver: Maneuver, base: TorchPolicy, reference: Any,
+                 residual_of: tuple[Any, Any], designs: starts.Designs, runs: dict[str, Rollout] | None = None
+                 ) -> dict[str, dict[str, Any]]:
+    """TL and TL + the residual from every test start on the updated target (:func:`pilotcore.learn.starts.test_starts`
+    but the change sizes): per policy and set its :func:`~pilotcore.learn.starts.summary`, and ``updated`` for the
+    sets together; the flights go into ``runs`` when given."""
+    sets = starts.test_starts(project.adapt, project.evaluate, project.sweep.demo_trim)
+    period = project.evaluate.sample_dt_s
+    controllers = {"tl": lambda c_rl: WindowPolicyController(base, period),
+                   "tl_td3": _residual(base, residual_of[0], reference, residual_of[1])}
+    out: dict[str, dict[str, Any]] = {}
+    for name, controller in controllers.items():
+        flown = {kind: starts.fly_starts(sets[kind], designs, controller, reference, maneuver, project.evaluate)
+                 for kind in starts.TEST_SETS}
+        out[name] = {kind: starts.summary(found) for kind, found in flown.items()}
+        out[name]["updated"] = starts.summary([r for found in flown.values() for r in found])
+        if runs is not None:
+            runs |= {f"{name}_test_{run.rollout_id.removeprefix(maneuver.id + '-')}": run
+                     for found in flown.values() for run in found if not run.rollout_id.endswith("-demo")}
+    return out
 
 
 def _flights(project: ProjectParams, config: residual.AdaptConfig, base: TorchPolicy, reference: Any,
              maneuver: Maneuver, residuals: dict[str, residual.ResidualController]) -> dict[str, Rollout]:
-    """At the demo trim: TL on the nominal target (the yardstick), then on the updated target TL alone, TL + TD3,
-    the source-model NDI and TD3 from scratch (``residuals``: the two trained controllers)."""
+    """At the demo trim on the updated target: TL alone, TL + TD3, the source-model NDI and TD3 from scratch
+    (``residuals``: the two trained controllers)."""
     point, period = project.sweep.demo_trim, project.evaluate.sample_dt_s
     updated = make_aircraft(config.aircraft, project.fleet)
     return {
-        "tl_nominal_target": _fly(make_aircraft("target", project.fleet), WindowPolicyController(base, period),
-                                  reference, maneuver, project, point),
         "tl": _fly(updated, WindowPolicyController(base, period), reference, maneuver, project, point),
         "tl_td3": _fly(updated, residuals["tl_td3"], reference, maneuver, project, point),
         "ndi_source_model": _fly(updated, SourceModelNDI(project.ndi, source_params(project)), reference,
@@ -257,24 +367,28 @@ def scratch_summary(evaluations: list[dict[str, Any]], kept: int, run: Any, refe
 
 def change_table(project: ProjectParams, maneuver_id: str, base: Any, reference: Any,
                  residual_of: tuple[Any, Any] | None, runs: dict[str, Any] | None = None,
-                 sizes: tuple[float, ...] | None = None) -> list[dict[str, Any]]:
-    """TL (and TL + TD3 when ``residual_of`` is (actor, env config)) flown on the aircraft at each size of the
-    design change (``sizes``, default ``adapt.change_sweep``: 0 the target, 1 ``adapt.aircraft``), with the
-    measured deviation of the dynamics at that size; the rollouts go into ``runs`` when given."""
-    config: residual.AdaptConfig = project.adapt
+                 sizes: tuple[float, ...] | None = None, designs: starts.Designs | None = None) -> list[dict[str, Any]]:
+    """TL (and TL + TD3 when ``residual_of`` is (actor, env config), at each size's own C_RL) flown on the aircraft
+    at each size of the design change (``sizes``, default ``adapt.change_sweep`` and the extrapolation: 0 the
+    target, 1 ``adapt.aircraft``) from the demo trim, with the measured deviation and C_RL at that size; the
+    rollouts go into ``runs`` when given."""
     maneuver = maneuvers.get(maneuver_id)
-    point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
-    nominal, updated = project.fleet.targets["target"], project.fleet.targets[config.aircraft]
-    probe = Probe(vt_fps=point[0], h_ft=point[1])
+    point = project.sweep.demo_trim
+    designs = designs if designs is not None else _designs(project, 1.0)
+    chosen = sorted({*project.adapt.change_sweep, starts.EXTRAPOLATION}) if sizes is None else list(sizes)
+    sweep = [starts.Start(f"change-x{size:g}", point[0], point[1], size) for size in chosen]
+    period = project.evaluate.sample_dt_s
+    policies: dict[str, Any] = {"tl": lambda c_rl: WindowPolicyController(base, period)}
+    if residual_of is not None:
+        policies["tl_td3"] = _residual(base, residual_of[0], reference, residual_of[1])
+    flown = {name: starts.fly_starts(sweep, designs, controller, reference, maneuver, project.evaluate)
+             for name, controller in policies.items()}
     rows = []
-    for size in sizes if sizes is not None else config.change_sweep:
-        params = scaled_change(nominal, updated, size)
-        row: dict[str, Any] = {"size": size, "deviation": dynamics_deviation(nominal, params, probe)["deviation"]}
-        policies: list[tuple[str, Any]] = [("tl", WindowPolicyController(base, project.evaluate.sample_dt_s))]
-        if residual_of is not None:
-            policies.append(("tl_td3", residual.ResidualController(base, residual_of[0], reference, residual_of[1])))
-        for name, controller in policies:
-            run = _fly(JSBSimAircraft(params), controller, reference, maneuver, project, point)
+    for i, size in enumerate(chosen):
+        design = designs(size)
+        row: dict[str, Any] = {"size": size, "deviation": designs.deviations[size], "c_rl": design.c_rl}
+        for name, found in flown.items():
+            run = found[i]
             row[name] = {"completed": run.completed, "pqr_mse": run.metrics["pqr_mse"],
                          "terminated_reason": run.terminated_reason or None,
                          "completion_reasons": list(run.completion_reasons)}
@@ -328,11 +442,24 @@ def write_reports(results: dict[str, AdaptManeuver], project: ProjectParams, rep
         ratio = rows["tl_td3"]["pqr_mse"] / rows["tl_nominal_target"]["pqr_mse"]
         lines += ["", f"TL+TD3 on the updated target / TL on the nominal target: {ratio:.2f}x (goal <= 1.5x).", "",
                   "Size of the design change (0: the target, 1: the updated target):", "",
-                  "| change | deviation | TL PQR | TL completed | TL+TD3 PQR | TL+TD3 completed |",
-                  "|---|---|---|---|---|---|"]
+                  "| change | deviation | C_RL | TL PQR | TL completed | TL+TD3 PQR | TL+TD3 completed |",
+                  "|---|---|---|---|---|---|---|"]
         for row in result.change_sweep:
-            lines.append(f"| x{row['size']:g} | {row['deviation']:.3f} | {row['tl']['pqr_mse']:.4g} | "
+            lines.append(f"| x{row['size']:g}{' (extrapolation)' if row['size'] > 1.0 else ''} | "
+                         f"{row['deviation']:.3f} | {row['c_rl']:.3g} | {row['tl']['pqr_mse']:.4g} | "
                          f"{_outcome(row['tl'])} | {row['tl_td3']['pqr_mse']:.4g} | {_outcome(row['tl_td3'])} |")
+        selection = result.selection
+        lines += ["", f"Selection and test (the actor was chosen on {selection['starts']} validation start(s); the "
+                  "test starts are on the updated target and neither training nor selection saw them):", "",
+                  "| starts | TL completed | TL PQR median | TL+TD3 completed | TL+TD3 PQR median |",
+                  "|---|---|---|---|---|",
+                  f"| selection ({selection['starts']}) | | | {selection['completion_rate']:.0%} | "
+                  f"{selection['pqr_mse_median']:.4g} |"]
+        for kind in (*starts.TEST_SETS, "updated"):
+            tl, ours = result.test["tl"][kind], result.test["tl_td3"][kind]
+            lines.append(f"| test: {'all' if kind == 'updated' else kind.replace('_', '-')} | "
+                         f"{tl['completed']}/{tl['of']} | {tl['pqr_mse_median']:.4g} | "
+                         f"{ours['completed']}/{ours['of']} | {ours['pqr_mse_median']:.4g} |")
         lines += ["", "Learning curve (TL + the residual flown through the evaluator):", "",
                   "| step | PQR | completed |", "|---|---|---|"]
         lines += [f"| {e['timesteps']} | {e['pqr_mse']:.4g} | {'yes' if e['completed'] else 'no'} |"
