@@ -324,7 +324,7 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     assert rows_of["/training/split_s/td3_scratch/episode_reward"] == scratch_card["episodes"] + 1 > 1
     report = (tmp_path / "reports" / "adapt.md").read_text()
     assert "Measured deviation" in report and "| x1 |" in report and "Learning curve" in report
-    assert "| test: off-grid |" in report and "| selection (8) |" in report
+    assert "| test: off-grid |" in report and f"| selection ({project.adapt.validation_starts}) |" in report
     assert (tmp_path / "adapt_training.rrd").exists() and (tmp_path / "reports" / "adapt.md").exists()
     directory = tmp_path / "models" / "adapt" / "split_s"
     controller, card = load_policy(directory, reference, project.evaluate.sample_dt_s)
