@@ -14,7 +14,9 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from pilotcore.aircraft.change import Probe
 from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft
+from pilotcore.data.demos import Limits
 from pilotcore.data.schema import ObsIndex
+from pilotcore.errors import ConfigError
 from pilotcore.evaluate.rollout import WindowPolicyController, fly_point
 from pilotcore.learn import attitude, env, residual, starts, vecenv
 from pilotcore.maneuvers import SPLIT_S
@@ -125,7 +127,6 @@ def test_validation_and_test_starts_never_meet_and_cover_the_sets(repo_root: Pat
 
 @pytest.fixture(scope="module")
 def split_s(repo_root: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    from pilotcore.data.demos import Limits
 
     project = load_params(repo_root / "params.yaml")
     refs = tmp_path_factory.mktemp("refs")
@@ -194,7 +195,6 @@ def test_fly_starts_flies_each_start_on_its_own_design_as_a_lone_aircraft_would(
 
 @pytest.mark.unit
 def test_adapt_config_refuses_unknown_modes_in_one_line() -> None:
-    from pilotcore.errors import ConfigError
 
     for changes in ({"restart": "never"}, {"learner": "ppo"}, {"c_rl_rule": "guess"}, {"train_change": (3.0,)}):
         with pytest.raises(ConfigError, match=r"^adapt"):
