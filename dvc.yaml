@@ -466,6 +466,7 @@ stages:
       - pilotcore/learn/policy.py
       - pilotcore/learn/residual.py
       - pilotcore/learn/starts.py
+      - pilotcore/learn/transfer.py
       - pilotcore/learn/vecenv.py
       - pilotcore/maneuvers/__init__.py
       - pilotcore/maneuvers/reference.py

@@ -189,6 +189,19 @@ tl:
   # Weight increases (fraction of the target's 20,630 lb; inertias scaled alike) the TL policy is flown at.
   weight_sweep: [0.0, 0.1, 0.2, 0.3, 0.4]
   seed: 0
+  # For a different airframe (docs/airframes.md, measured on four jets): output (or tied) scales and offsets each
+  # command channel at adapter_learning_rate; top unfreezes the encoder's top LSTM layer, held near the source by
+  # unfreeze_penalty; flight fits the whole demo and keeps the epoch that completes the most of flight_trims
+  # validation trims of the target (flown every flight_every epochs, epoch 0 the source policy itself).
+  adapter: none
+  adapter_learning_rate: 0.003
+  unfreeze: none
+  unfreeze_penalty: 1.0
+  stop_on: tail
+  flight_every: 10
+  flight_patience: 20
+  flight_trims: 4
+  flight_seed: 13
 
 adapt:
   # Residual TD3 (the paper's table): A = A_TL + C_RL * A_RL on the updated target, trained in simulation only.
@@ -228,6 +241,11 @@ adapt:
   # whole: the environments restart together only at multiples of the reference's length.
   restart: whole
   timesteps: 40000
+  # A maneuver's own budget (0: timesteps): at 40,000 steps the Chandelle's TL + TD3 completed >= 90 % of the test
+  # starts in 3 of 5 seeds, at 80,000 in 4 of 5 (docs/adaptation.md).
+  maneuver_timesteps:
+    split_s: 0
+    chandelle: 80000
   # 8 aircraft side by side in one process, a quarter of a gradient step per environment step.
   n_envs: 8
   updates_per_step: 0.25

@@ -45,7 +45,8 @@ LEVERS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("+ selected on 8 validation starts of the training sizes", {"validation_starts": 8}),
     ("+ 40,000 steps instead of 20,000", {"timesteps": None}),
     ("+ 10-step returns", {"n_step": None}),
-    ("+ selected on 12 validation starts, two in three on the updated target (= params.yaml)",
+    ("+ selected on 12 validation starts, two in three on the updated target (= params.yaml but "
+     "adapt.maneuver_timesteps)",
      {"validation_starts": None, "validation_on_updated": None}),
 )
 """Each lever as the ``adapt`` fields it sets; None takes ``params.yaml``'s value."""
@@ -53,6 +54,8 @@ ALTERNATIVES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("the last row with TQC (sb3-contrib) instead of TD3, same budget", {"learner": "tqc"}),
     ("the last row with the paper's observation and reward (gamma 0.99)", {"env.observation": "paper",
                                                                             "env.reward": "paper", "gamma": 0.99}),
+    ("the last row with each maneuver's own budget (adapt.maneuver_timesteps; = params.yaml)",
+     {"maneuver_timesteps": None}),
 )
 """Rows beside the last lever (numbered after it): one thing of the last row changed."""
 ROWS = LEVERS + ALTERNATIVES
@@ -60,7 +63,7 @@ ROWS = LEVERS + ALTERNATIVES
 
 def lever_config(config: residual.AdaptConfig, upto: int) -> residual.AdaptConfig:
     """``config`` with the levers 0..``upto`` applied in turn (an alternative: every lever, then it)."""
-    fields: dict[str, Any] = {}
+    fields: dict[str, Any] = {"maneuver_timesteps": residual.ManeuverSteps()}  # adapt.timesteps unless a row says
     env: dict[str, Any] = {}
     chosen = LEVERS[: upto + 1] if upto < len(LEVERS) else (*LEVERS, ROWS[upto])
     for _, changes in chosen:
@@ -93,7 +96,7 @@ def one(project: ProjectParams, maneuver_id: str, lever: int, seed: int) -> dict
                                  for name in ("tl", "tl_td3")}} for row in sweep],
             "tl_nominal_pqr_mse": nominal,
             "demo_ratio": test["tl_td3"]["demo"]["pqr_mse_median"] / nominal,
-            "train_seconds": trained.seconds, "steps_per_s": config.timesteps / trained.seconds,
+            "train_seconds": trained.seconds, "steps_per_s": trained.config.timesteps / trained.seconds,
             "wall_seconds": time.perf_counter() - start}
 
 

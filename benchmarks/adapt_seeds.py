@@ -26,7 +26,7 @@ from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.evaluate.rollout import WindowPolicyController, fly_point
 from pilotcore.learn import residual
 from pilotcore.learn.bc import TorchPolicy
-from pilotcore.learn.policy import load_model
+from pilotcore.learn.transfer import load_transferred
 from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
 from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.stages.project import load_params
@@ -39,7 +39,7 @@ def one(project: Any, maneuver_id: str, seed: int) -> dict[str, Any]:
     maneuver = maneuvers.get(maneuver_id)
     reference = load_reference(reference_path(Path("data/references"), project.sweep.demo_trim, maneuver_id))
     point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
-    base = TorchPolicy(load_model(Path("models/tl") / maneuver_id)[0])
+    base = TorchPolicy(load_transferred(Path("models/tl") / maneuver_id)[0])
 
     def plane() -> Any:
         return make_aircraft(config.aircraft, project.fleet)

@@ -486,3 +486,11 @@ def test_an_sb3_zip_has_the_same_bytes_from_two_processes_and_loads(tmp_path: Pa
     with zipfile.ZipFile(tmp_path / "a.zip") as saved:
         assert b" at 0x" not in saved.read("data") and b"Linux" not in saved.read("system_info.txt")
     assert TD3.load(str(tmp_path / "a.zip")).num_timesteps == 40
+
+
+@pytest.mark.unit
+def test_a_maneuver_budget_replaces_timesteps_for_that_maneuver_only() -> None:
+    config = residual.AdaptConfig(timesteps=4000, maneuver_timesteps=residual.ManeuverSteps(chandelle=8000))
+    assert config.for_maneuver("chandelle").timesteps == 8000
+    assert config.for_maneuver("chandelle").maneuver_timesteps == config.maneuver_timesteps
+    assert config.for_maneuver("split_s") is config

@@ -49,6 +49,13 @@ def test_change_sweep_and_bench_adapt_refuse_bad_options_in_one_line(tmp_path: P
     _refused(["bench", "adapt", "--maneuver", "loop"], "loop")
 
 
+def test_airframes_refuses_a_bad_tl_setting_in_one_line() -> None:
+    _refused(["airframes", "--aircraft", "target", "--tl", "stopon"], "--tl: expected NAME=VALUE, got 'stopon'")
+    _refused(["airframes", "--aircraft", "target", "--tl", "stop_on=flite"],
+             "tl.stop_on: expected one of tail, flight, got 'flite'")
+    _refused(["airframes", "--aircraft", "target", "--tl", "stop_onn=flight"], "did you mean 'stop_on'")
+
+
 def test_report_refuses_a_missing_metrics_folder(tmp_path: Path) -> None:
     _refused(["report", "--metrics", str(tmp_path / "nothing")], "is not a folder")
 
@@ -60,6 +67,10 @@ def test_report_refuses_a_missing_metrics_folder(tmp_path: Path) -> None:
     ("adapt", {"eval_every": 1001}, "adapt.eval_every: must be a multiple of n_envs"),
     ("adapt", {"change_sweep": [0.0, 3.0]}, "adapt.change_sweep: sizes must be in [0, 2]"),
     ("adapt", {"updates_per_step": 0.0}, "adapt.updates_per_step: must be in (0, 16]"),
+    ("adapt", {"maneuver_timesteps": {"chandelle": -1}}, "adapt.maneuver_timesteps.chandelle: must be >= 0"),
+    ("adapt", {"maneuver_timesteps": {"loop": 1000}}, "adapt.maneuver_timesteps.loop: unknown key"),
+    ("tl", {"stop_on": "loss"}, "tl.stop_on: expected one of tail, flight"),
+    ("tl", {"adapter": "both"}, "tl.adapter: expected one of none, output, tied"),
     ("aircraft", {"updated_target": {"aileron_authority": 0.0}},
      "aircraft.updated_target.aileron_authority: must be in [0.1, 2]"),
     ("aircraft", {"updated_target": {"cg_aft_in": 40.0}}, "aircraft.updated_target.cg_aft_in: must be within +-24"),

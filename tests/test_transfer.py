@@ -79,6 +79,110 @@ def test_cached_fast_path_equals_the_plain_forward_pass(demo: np.ndarray) -> Non
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize("mode", ["output", "tied"])
+def test_an_adapter_at_the_identity_flies_as_the_source_policy(demo: np.ndarray, mode: str) -> None:
+    train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
+    source = _model(train)
+    adapted = transfer.with_adapter(source, mode)
+    x = source.normalise(torch.as_tensor(train.inputs[:32], dtype=torch.float32))
+    with torch.no_grad():
+        assert torch.equal(adapted.commands(x), source.commands(x))
+        adapted.adapter.log_scale.copy_(torch.tensor([0.1, 1.4, -0.5, 0.3]))
+        adapted.adapter.offset.copy_(torch.tensor([0.02, -0.1, 0.05, 0.0]))
+        commands = torch.rand(8, 4)
+        assert torch.allclose(adapted.adapter.to_source(adapted.adapter.to_target(commands)), commands, atol=1e-6)
+        moved = adapted.commands(x)
+    assert not torch.equal(moved, source.commands(x))
+    if mode == "tied":  # the window's past commands come in mapped back: the encoder sees other inputs
+        assert not torch.equal(adapted.source_window(x), x)
+    else:
+        assert torch.equal(adapted.source_window(x), x)
+
+
+@pytest.mark.integration
+def test_the_output_adapter_keeps_the_cached_fast_path_equal_to_the_plain_one(demo: np.ndarray) -> None:
+    train, validation = transfer.demo_windows(demo, TINY.window, 0.15)
+    config = transfer.TransferConfig(epochs=3, patience=3, learning_rate=1e-3, adapter="output")
+    fast = transfer.transfer_model(_model(train), config)
+    plain = transfer.transfer_model(_model(train), config)
+    a = transfer.fine_tune(fast, train, validation, config, cached=True, threads=1)
+    transfer.fine_tune(plain, train, validation, config, cached=False, threads=1)
+    for (name, x), (_, y) in zip(fast.state_dict().items(), plain.state_dict().items(), strict=True):
+        assert torch.allclose(x, y, atol=1e-5), name
+    assert a["adapter"]["scale"] != [1.0] * 4  # it trained, at its own step size
+
+
+@pytest.mark.integration
+def test_unfreezing_trains_the_top_encoder_layer_held_near_the_source(demo: np.ndarray) -> None:
+    train, validation = transfer.demo_windows(demo, TINY.window, 0.15)
+    moved = {}
+    for penalty in (0.0, 1e4):
+        model = _model(train)
+        before = {k: v.clone() for k, v in model.state_dict().items()}
+        config = transfer.TransferConfig(epochs=4, patience=4, learning_rate=1e-2, unfreeze="top",
+                                         unfreeze_penalty=penalty)
+        found = transfer.fine_tune(model, train, validation, config, threads=1)
+        after = model.state_dict()
+        for name, value in before.items():
+            if name.startswith("decoder."):
+                assert torch.equal(value, after[name]), f"{name} changed but is frozen"
+            if name.startswith("encoder.") and name.endswith("_l0"):
+                assert not torch.equal(value, after[name]), f"{name} did not change"
+        moved[penalty] = found["unfrozen_distance"]
+    assert moved[1e4] < moved[0.0]
+
+
+@pytest.mark.integration
+def test_stopping_on_flights_keeps_the_best_flown_epoch_and_fits_the_whole_demo(demo: np.ndarray) -> None:
+    train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
+    whole = transfer.make_windows({"demo": demo}, ["demo"], TINY.window)
+    model = _model(train)
+    scores = iter([(0.0, 0.05), (0.5, 0.02), (0.5, 0.01), (0.25, 0.001), (0.5, 0.03), (0.0, 0.2), (0.5, 0.01)])
+    kept: dict[str, torch.Tensor] = {}
+
+    def score(flown: CompositeLSTMPolicy) -> dict[str, float]:
+        completed, pqr = next(scores)
+        if (completed, pqr) == (0.5, 0.01) and not kept:
+            kept.update({k: v.clone() for k, v in flown.state_dict().items()})
+        return {"completed": completed, "pqr_mse": pqr}
+
+    config = transfer.TransferConfig(epochs=100, learning_rate=1e-2, stop_on="flight", flight_every=2,
+                                     flight_patience=3)
+    found = transfer.fine_tune(model, whole, None, config, threads=1, score=score)
+    assert [f["epoch"] for f in found["flights"]] == [0, 2, 4, 6, 8, 10]  # three without a better one: stopped
+    assert found["kept_epoch"] == 4 and found["epochs_run"] == 10
+    assert found["windows"] == {"train": len(demo) - TINY.window + 1, "validation": 0}
+    for name, value in model.state_dict().items():
+        assert torch.equal(value, kept[name]), name
+    with pytest.raises(ValueError, match="needs a score"):
+        transfer.fine_tune(_model(train), whole, None, config, threads=1)
+
+
+@pytest.mark.unit
+def test_a_transferred_model_with_an_adapter_loads_back_checked(demo: np.ndarray, tmp_path: Path) -> None:
+    train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
+    model = transfer.with_adapter(_model(train), "tied")
+    with torch.no_grad():
+        model.adapter.log_scale.copy_(torch.tensor([0.0, 1.2, -0.3, 0.2]))
+    save_model(model, tmp_path / "m", {"stage": "tl", "command_adapter": "tied"})
+    loaded, card = transfer.load_transferred(tmp_path / "m")
+    x = model.normalise(torch.as_tensor(train.inputs[:8], dtype=torch.float32))
+    with torch.no_grad():
+        assert torch.equal(loaded.commands(x), model.commands(x))
+    assert isinstance(loaded, transfer.AdaptedPolicy) and card["command_adapter"] == "tied"
+    card_path = tmp_path / "m" / "card.json"
+    card["command_adapter"] = "both"
+    card_path.write_text(json.dumps(card))
+    with pytest.raises(transfer.PilotcoreError, match="command_adapter must be output or tied"):
+        transfer.load_transferred(tmp_path / "m")
+    card["command_adapter"] = "output"  # the weights hold the tied adapter's numbers: loads, other kind of map
+    card_path.write_text(json.dumps(card))
+    (tmp_path / "m" / "weights.pt").write_bytes(b"tampered")
+    with pytest.raises(transfer.PilotcoreError, match="SHA-256 does not match"):
+        transfer.load_transferred(tmp_path / "m")
+
+
+@pytest.mark.unit
 def test_heavier_target_at_twenty_percent_is_params_yaml_updated_target(repo_root: Path) -> None:
     project = load_params(repo_root / "params.yaml")
     heavy = heavier(TargetParams(), 0.2, 20630.0, model_mass_balance("f16"))
@@ -95,6 +199,12 @@ def test_tl_params_are_checked(tmp_path: Path, repo_root: Path) -> None:
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw))
     with pytest.raises(ConfigError, match=r"tl\.source_stage"):
         load_params(tmp_path / "params.yaml")
+    raw["tl"]["source_stage"] = "cdagger"
+    for name, value in (("adapter", "both"), ("unfreeze", "all"), ("stop_on", "loss"), ("flight_every", 0)):
+        bad = {**raw, "tl": {**raw["tl"], name: value}}
+        (tmp_path / "params.yaml").write_text(yaml.safe_dump(bad))
+        with pytest.raises(ConfigError, match=rf"tl\.{name}"):
+            load_params(tmp_path / "params.yaml")
     raw["tl"] = {"learning_rat": 1e-4}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw))
     with pytest.raises(ConfigError, match="did you mean 'learning_rate'"):

@@ -10,6 +10,7 @@ from typing import Annotated, Any
 
 import numpy as np
 import typer
+import yaml
 
 from flows.cli.common import (
     SOURCE_NAMES,
@@ -31,7 +32,7 @@ from pilotcore.maneuvers.reference import load_reference, reference_path
 from pilotcore.record import write_recording
 from pilotcore.stages import airframes
 from pilotcore.stages.adapt import tl_change_sweep
-from pilotcore.stages.project import ProjectParams, load_params
+from pilotcore.stages.project import ProjectParams, from_raw, load_params, overlaid, read_yaml
 
 app = typer.Typer()
 
@@ -147,10 +148,15 @@ def airframes_command(
     out: Annotated[Path, typer.Option("--out", help="The table (Markdown; JSON beside it).")]
     = Path("reports/airframes.md"),
     params: ParamsOption = Path("params.yaml"),
+    tl_settings: Annotated[list[str] | None, typer.Option(
+        "--tl", help="A tl setting for the transfer, NAME=VALUE (YAML value), e.g. stop_on=flight; repeatable.")]
+    = None,
 ) -> None:
     """The synthetic pilot's demonstrations on each aircraft, then zero-shot, TL and from-scratch from one of
     them at the demo trim: PQR-MSE and completion."""
     project = load_params(params)
+    if tl_settings:
+        project = from_raw(overlaid(read_yaml(params), {"tl": _settings(tl_settings, "--tl")}), params)
     names = [a.strip() for a in aircraft.split(",") if a.strip()]
     for name in names:  # refuse a bad name before hours of work
         _check_flies(name, project)
@@ -160,6 +166,20 @@ def airframes_command(
     records = airframes.run(project, names, models)
     command = "pilot airframes " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pilot airframes"
     typer.echo(str(airframes.write(records, out, command)))
+
+
+def _settings(pairs: list[str], option: str) -> dict[str, Any]:
+    """``NAME=VALUE`` pairs as a mapping, each value read as YAML (a bad pair: one line naming it)."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name.strip():
+            raise PilotcoreError(f"{option}: expected NAME=VALUE, got {pair!r}")
+        try:
+            out[name.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise PilotcoreError(f"{option}: {name.strip()}: not a YAML value: {value!r}") from None
+    return out
 
 
 def _check_flies(name: str, project: ProjectParams) -> None:

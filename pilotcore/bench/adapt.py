@@ -21,7 +21,8 @@ from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.evaluate.rollout import WindowPolicyController, fly_point
 from pilotcore.learn import residual
 from pilotcore.learn.bc import TorchPolicy
-from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture, load_model
+from pilotcore.learn.policy import CompositeLSTMPolicy, PolicyArchitecture
+from pilotcore.learn.transfer import load_transferred
 from pilotcore.learn.vecenv import ManeuverTrackingVecEnv
 from pilotcore.maneuvers.reference import load_reference, reference_path
 
@@ -81,7 +82,7 @@ def bench(project: Any, maneuver_id: str, tl_models: Path, references: Path, tim
     maneuver = maneuvers.get(maneuver_id)
     reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver_id))
     point = (project.sweep.demo_vt_fps, project.sweep.demo_h_ft)
-    model, _ = load_model(tl_models / maneuver_id)
+    model, _ = load_transferred(tl_models / maneuver_id)
     base = paper_size_policy(model) if paper_size_base else TorchPolicy(model)
 
     def plane() -> Any:

@@ -17,7 +17,8 @@ from pilotcore.evaluate.rollout import WindowPolicyController
 from pilotcore.learn import residual
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.env import EnvConfig
-from pilotcore.learn.policy import CARD_FILE, load_model
+from pilotcore.learn.policy import CARD_FILE
+from pilotcore.learn.transfer import load_transferred
 
 
 def read_card(directory: Path) -> dict[str, Any]:
@@ -37,7 +38,7 @@ def residual_controller(directory: Path, reference: Any) -> tuple[residual.Resid
     actor, card = residual.load_residual(directory)
     base = None
     if card.get("base"):
-        base_model, base_card = load_model(Path(card["base"]["path"]))
+        base_model, base_card = load_transferred(Path(card["base"]["path"]))
         if base_card["weights_sha256"] != card["base"]["weights_sha256"]:
             raise PilotcoreError(f"{directory}: its base policy {card['base']['path']} changed since training "
                                  "(weights SHA-256 differs); re-run the adapt stage")
@@ -51,7 +52,7 @@ def load_policy(directory: Path, reference: Any, sample_dt_s: float) -> tuple[An
     if "net_arch" in card and "env" in card:
         return residual_controller(directory, reference)
     if "architecture" in card:
-        model, card = load_model(directory)
+        model, card = load_transferred(directory)
         return WindowPolicyController(TorchPolicy(model), sample_dt_s), card
     raise PilotcoreError(f"{directory}: its card names no policy kind (neither a composite LSTM 'architecture' nor "
                          "a residual 'net_arch')")

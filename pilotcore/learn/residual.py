@@ -71,6 +71,14 @@ LEARNERS = ("td3", "tqc")
 
 
 @dataclass(frozen=True)
+class ManeuverSteps:
+    """``adapt.maneuver_timesteps``: a maneuver's own budget of environment steps (0: ``adapt.timesteps``)."""
+
+    split_s: int = 0
+    chandelle: int = 0
+
+
+@dataclass(frozen=True)
 class AdaptConfig:
     """``params.yaml: adapt`` (defaults: the paper's TD3 table)."""
 
@@ -80,6 +88,8 @@ class AdaptConfig:
     """The tracking environment (``adapt.env``): C_RL, the period the agent acts at, termination, observation."""
     timesteps: int = 10000
     """Environment steps per maneuver (the agent acts every 0.05 s), summed over the ``n_envs`` copies."""
+    maneuver_timesteps: ManeuverSteps = field(default_factory=ManeuverSteps)
+    """A maneuver's own budget in place of ``timesteps`` (TL + TD3 and TD3 from scratch alike), where set."""
     n_envs: int = 1
     """Copies of the environment stepped together in one process (one batched aircraft, one batched base-policy
     call): every step of the batch adds ``n_envs`` transitions."""
@@ -172,6 +182,11 @@ class AdaptConfig:
     threads: int = 2
     """Torch threads for training, as :func:`pilotcore.learn.cores.torch_threads` grants them."""
 
+    def for_maneuver(self, maneuver_id: str) -> AdaptConfig:
+        """This config with ``timesteps`` the maneuver's own budget (``maneuver_timesteps``), where set."""
+        steps = getattr(self.maneuver_timesteps, maneuver_id, 0)
+        return dataclasses.replace(self, timesteps=steps) if steps else self
+
     @property
     def gradient_steps(self) -> int:
         """Gradient steps per step of the batch of environments."""
@@ -198,6 +213,9 @@ class AdaptConfig:
                               f"{self.c_rl_per_deviation}, {self.c_rl_min}")
         if any(not 0.0 <= size <= 2.0 for size in self.change_sweep):
             raise ConfigError(f"{where}.change_sweep: sizes must be in [0, 2], got {list(self.change_sweep)}")
+        for name, steps in dataclasses.asdict(self.maneuver_timesteps).items():
+            if steps < 0:
+                raise ConfigError(f"{where}.maneuver_timesteps.{name}: must be >= 0 (0: timesteps), got {steps}")
         for name in ("timesteps", "batch_size", "policy_delay", "target_update_interval", "buffer_size", "threads",
                      "eval_every", "n_envs", "n_step"):
             if getattr(self, name) < 1:

@@ -34,7 +34,7 @@ from pilotcore.learn import residual, starts
 from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.checkpoint import CHECKPOINT_ROOT, run_key
 from pilotcore.learn.env import ENV_ID
-from pilotcore.learn.policy import load_model
+from pilotcore.learn.transfer import load_transferred
 from pilotcore.learn.vecenv import ManeuverTrackingVecEnv, Starts
 from pilotcore.maneuvers import Maneuver
 from pilotcore.maneuvers.reference import load_reference, reference_path
@@ -191,7 +191,7 @@ def train_tl_td3(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) 
     reference = load_reference(reference_path(inputs.references, project.sweep.demo_trim, maneuver_id))
     point = project.sweep.demo_trim
     base_dir = inputs.tl_models / maneuver_id
-    base_model, base_card = load_model(base_dir)
+    base_model, base_card = load_transferred(base_dir)
     base = TorchPolicy(base_model)
     nominal_run = _fly(make_aircraft("target", project.fleet),
                        WindowPolicyController(base, project.evaluate.sample_dt_s), reference, maneuver, project, point)
@@ -199,7 +199,7 @@ def train_tl_td3(project: ProjectParams, maneuver_id: str, inputs: AdaptInputs) 
     designs = _designs(project, excursion)
     measured = {**residual.measured_c_rl(project.fleet, project.adapt, point[0], point[1], excursion),
                 "excursion": excursion}
-    config: residual.AdaptConfig = residual.replace_env(project.adapt, c_rl=measured["c_rl"])
+    config: residual.AdaptConfig = residual.replace_env(project.adapt.for_maneuver(maneuver_id), c_rl=measured["c_rl"])
     vt_box, h_box = starts.training_box(config, point)
     training = (Starts(vt_box, h_box, tuple(designs(size) for size in config.train_change), config.perturbed_fraction)
                 if config.train_change or (vt_box, h_box) != ((point[0],) * 2, (point[1],) * 2) else None)
@@ -345,7 +345,7 @@ def tl_change_sweep(project: ProjectParams, tl_models: Path, references: Path, s
     out = {}
     for maneuver_id in project.sweep.maneuvers:
         reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver_id))
-        base = TorchPolicy(load_model(tl_models / maneuver_id)[0])
+        base = TorchPolicy(load_transferred(tl_models / maneuver_id)[0])
         out[maneuver_id] = change_table(project, maneuver_id, base, reference, None, sizes=sizes)
     return out
 
@@ -425,7 +425,8 @@ def write_reports(results: dict[str, AdaptManeuver], project: ProjectParams, rep
              f"body-rate response): elevator {measured['elevator']:.3f}, aileron {measured['aileron']:.3f}, rudder "
              f"{measured['rudder']:.3f}; deviation {measured['deviation']:.3f}. C_RL {measured['c_rl']:.3g} "
              f"({measured['rule']}).", "",
-             f"TD3 residual on the frozen TL policy, {config.timesteps:,} environment steps per maneuver "
+             "TD3 residual on the frozen TL policy, "
+             + ", ".join(f"{config.for_maneuver(m).timesteps:,} environment steps for {m}" for m in results) + " "
              f"({config.n_envs} environments side by side, {config.updates_per_step:g} gradient steps per "
              f"environment step); PQR-MSE in rad²/s² at the demo trim.", ""]
     for maneuver, result in results.items():

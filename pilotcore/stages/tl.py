@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,11 +27,25 @@ from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
 from pilotcore.evaluate.figures import plot_trajectories
-from pilotcore.evaluate.rollout import Rollout, WindowPolicyController, eval_record, fly_point
-from pilotcore.learn.bc import TorchPolicy, fit, normaliser
+from pilotcore.evaluate.rollout import (
+    Rollout,
+    WindowPolicyController,
+    envelope_summary,
+    eval_record,
+    evaluate_points,
+    fly_point,
+)
+from pilotcore.learn.bc import TorchPolicy, fit, make_windows, normaliser
 from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, parameter_counts, save_model
-from pilotcore.learn.transfer import demo_windows, file_sha256, fine_tune, trainable_names
+from pilotcore.learn.transfer import (
+    demo_windows,
+    file_sha256,
+    fine_tune,
+    trainable_names,
+    transfer_model,
+    validation_trims,
+)
 from pilotcore.maneuvers import Maneuver
 from pilotcore.maneuvers.reference import demo_name, load_reference
 from pilotcore.record import entity_name, write_recording
@@ -133,9 +148,13 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> 
     source, source_card = load_model(source_model)
     train, validation = demo_windows(observations, source.arch.window, config.validation_fraction)
 
-    tl, _ = load_model(source_model)
-    training = fine_tune(tl, train, validation, config, project.bc.reconstruction_weight,
-                         label=f"tl {maneuver_id}", threads=project.bc.threads)
+    loaded, _ = load_model(source_model)
+    tl = transfer_model(loaded, config)
+    score = flight_score(project, maneuver_id, reference) if config.stop_on == "flight" else None
+    whole = make_windows({"demo": observations}, ["demo"], source.arch.window)
+    training = fine_tune(tl, whole if score else train, None if score else validation, config,
+                         project.bc.reconstruction_weight, label=f"tl {maneuver_id}", threads=project.bc.threads,
+                         score=score)
     counts = parameter_counts(tl)
     demo = {"path": str(demo_path), "sha256": file_sha256(demo_path), "samples": len(observations),
             "vt_fps": point[0], "h_ft": point[1]}
@@ -145,6 +164,8 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> 
                              "stage": source_card.get("stage")},
             "normalisation": source_card.get("normalisation"), "params": dataclasses.asdict(config),
             "training": training}
+    if config.adapter != "none":
+        card["command_adapter"] = config.adapter
 
     torch.manual_seed(config.seed)
     lo, span = normaliser(train)
@@ -170,6 +191,23 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> 
                "fine_tune_epochs": training["epochs_run"], "scratch_seconds": scratch_training["train_seconds"],
                "scratch_epochs": scratch_training["epochs_run"]}
     return TLManeuver(tl, card, scratch, scratch_card, rows, generalisation, sweep, summary, runs, observations)
+
+
+def flight_score(project: ProjectParams, maneuver_id: str, reference: FloatArray
+                 ) -> Callable[[CompositeLSTMPolicy], dict[str, Any]]:
+    """``tl.stop_on: flight``'s score: the policy flown on the target from the validation trims (none of them the
+    demo trim or the evaluation's off-grid trims), their completion rate and median PQR-MSE."""
+    maneuver, config = maneuvers.get(maneuver_id), project.evaluate
+    trims = validation_trims(project.tl, config.envelope_vt_fps, config.envelope_h_ft)
+    target = make_aircraft("target", project.fleet)
+
+    def score(model: CompositeLSTMPolicy) -> dict[str, Any]:
+        runs = evaluate_points(target, WindowPolicyController(TorchPolicy(model), config.sample_dt_s), reference,
+                               maneuver, config, trims)
+        found = envelope_summary(runs)
+        return {"completed": found["completion_rate"], "pqr_mse": found["pqr_mse_median"]}
+
+    return score
 
 
 def _comparisons(project: ProjectParams, maneuver_id: str, policies: dict[str, CompositeLSTMPolicy],
