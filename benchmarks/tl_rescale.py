@@ -27,6 +27,7 @@ from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.control.recording import record, write_recorded
 from pilotcore.data.demos import read_demo
 from pilotcore.data.io import atomic_path, write_json
+from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.coverage import off_grid_points
 from pilotcore.evaluate.rollout import WindowPolicyController, envelope_summary, evaluate_points
 from pilotcore.learn.bc import TorchPolicy, Windows, make_windows
@@ -57,15 +58,17 @@ def row_config(project: ProjectParams, row: int) -> ProjectParams:
 def _flown(model: CompositeLSTMPolicy, project: ProjectParams, maneuver_id: str, reference: Any
            ) -> dict[str, Any]:
     maneuver, config = maneuvers.get(maneuver_id), project.evaluate
-    point = project.sweep.demo_trim
-    trims = [point, *off_grid_points(config)]
-    runs = evaluate_points(make_aircraft("target", project.fleet),
-                           WindowPolicyController(TorchPolicy(model), config.sample_dt_s), reference, maneuver,
-                           config, trims)
+    point, aircraft = project.sweep.demo_trim, make_aircraft("target", project.fleet)
+    drawn = off_grid_points(config)
+    trims = [point, *(trim for trim in drawn if tl.trims_at(aircraft, trim))]
+    runs = evaluate_points(aircraft, WindowPolicyController(TorchPolicy(model), config.sample_dt_s), reference,
+                           maneuver, config, trims)
     test = envelope_summary(runs[1:])
+    untrimmable = len(drawn) - (len(trims) - 1)
     return {"demo_pqr_mse": runs[0].metrics["pqr_mse"], "demo_completed": runs[0].completed,
             "off_grid_completion": test["completion_rate"], "off_grid_pqr_mse_median": test["pqr_mse_median"],
-            "off_grid": f"{sum(r.completed for r in runs[1:])}/{len(runs) - 1}"}
+            "off_grid": f"{sum(r.completed for r in runs[1:])}/{len(runs) - 1}"
+                        + (f" ({untrimmable} untrimmable)" if untrimmable else "")}
 
 
 def one(project: ProjectParams, aircraft: str, maneuver_id: str, rows: list[int], work: Path,
@@ -123,7 +126,8 @@ def table(records: list[dict[str, Any]], command: str) -> str:
     lines = [f"Made by `{command}`.", "",
              "Per aircraft and maneuver: PQR-MSE (rad²/s²) and completion at the demo trim (750 ft/s, 15,000 ft), "
              "then the off-grid test trims completed.", "",
-             "| row | " + " | ".join(f"{a.removeprefix('jsbsim:')} {m}" for a, m in cases)
+             "| row | " + " | ".join(f"{a.removeprefix('jsbsim:')} {m}{'' if _checked(records, a, m) else ' †'}"
+                                     for a, m in cases)
              + " | demo trims completed |",
              "|---|" + "---|" * (len(cases) + 1)]
     for row in rows:
@@ -131,7 +135,13 @@ def table(records: list[dict[str, Any]], command: str) -> str:
         completed = sum(bool(c and c["demo_completed"]) for c in cells)
         lines.append(f"| {row if row >= 0 else ''} {names[row]} | " + " | ".join(_cell(c) for c in cells)
                      + f" | {completed}/{sum(c is not None for c in cells)} |")
+    if not all(_checked(records, a, m) for a, m in cases):
+        lines += ["", "† its demonstration recorded without the data-compatibility check (`--no-compatibility`)."]
     return "\n".join(lines) + "\n"
+
+
+def _checked(records: list[dict[str, Any]], aircraft: str, maneuver: str) -> bool:
+    return all(r.get("demo_checked", True) for r in records if (r["aircraft"], r["maneuver"]) == (aircraft, maneuver))
 
 
 def main() -> int:
@@ -142,8 +152,14 @@ def main() -> int:
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--json", default="reports/tl-rescale/records.json")
     parser.add_argument("--report", default="")
+    parser.add_argument("--no-compatibility", action="store_true",
+                        help="record the demos without the data-compatibility check (a model whose nz_g the check "
+                             "refuses)")
     args = parser.parse_args()
     project = load_params(args.params)
+    if args.no_compatibility:
+        unchecked = dataclasses.replace(project.demos.compatibility, enabled=False)
+        project = dataclasses.replace(project, demos=dataclasses.replace(project.demos, compatibility=unchecked))
     out = Path(args.json)
     records: list[dict[str, Any]] = json.loads(out.read_text())["runs"] if out.exists() else []
     rows = [int(r) for r in args.rows.split(",")]
@@ -152,7 +168,12 @@ def main() -> int:
         for maneuver_id in args.maneuvers.split(","):
             done = {(r["row"], r["aircraft"], r["maneuver"]) for r in records}
             with tempfile.TemporaryDirectory(prefix="tl-rescale-") as work:
-                records += one(project, aircraft, maneuver_id, rows, Path(work), done)
+                try:
+                    found = one(project, aircraft, maneuver_id, rows, Path(work), done)
+                    records += [{**r, "demo_checked": not args.no_compatibility} for r in found]
+                except PilotcoreError as exc:  # a demo the aircraft cannot fly or the checks refuse: say so, go on
+                    print(f"[tl-rescale] {aircraft} {maneuver_id}: skipped: {exc}", file=sys.stderr, flush=True)
+                    continue
             write_json({"command": command, "runs": records}, out)
     write_json({"command": command, "runs": records}, out)
     text = table(records, command)

@@ -24,6 +24,7 @@ from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, 
 from pilotcore.data.demos import read_demo
 from pilotcore.data.io import atomic_path, without_wall_clock, write_json
 from pilotcore.data.schema import ObsIndex
+from pilotcore.errors import PilotcoreError, TrimError
 from pilotcore.evaluate import paper
 from pilotcore.evaluate.coverage import coverage_record, fly_sets
 from pilotcore.evaluate.figures import plot_trajectories
@@ -198,8 +199,14 @@ def flight_score(project: ProjectParams, maneuver_id: str, reference: FloatArray
     """``tl.stop_on: flight``'s score: the policy flown on the target from the validation trims (none of them the
     demo trim or the evaluation's off-grid trims), their completion rate and median PQR-MSE."""
     maneuver, config = maneuvers.get(maneuver_id), project.evaluate
-    trims = validation_trims(project.tl, config.envelope_vt_fps, config.envelope_h_ft)
     target = make_aircraft("target", project.fleet)
+    drawn = validation_trims(project.tl, config.envelope_vt_fps, config.envelope_h_ft)
+    trims = [trim for trim in drawn if trims_at(target, trim)]
+    if not trims:
+        raise PilotcoreError(f"tl.stop_on: flight: the target trims at none of the validation trims {drawn}")
+    if len(trims) < len(drawn):
+        print(f"[tl {maneuver_id}] flights from {len(trims)} of {len(drawn)} validation trims (the target cannot "
+              f"trim at {sorted(set(drawn) - set(trims))})", file=sys.stderr, flush=True)
 
     def score(model: CompositeLSTMPolicy) -> dict[str, Any]:
         runs = evaluate_points(target, WindowPolicyController(TorchPolicy(model), config.sample_dt_s), reference,
@@ -208,6 +215,15 @@ def flight_score(project: ProjectParams, maneuver_id: str, reference: FloatArray
         return {"completed": found["completion_rate"], "pqr_mse": found["pqr_mse_median"]}
 
     return score
+
+
+def trims_at(aircraft: Any, trim: tuple[float, float]) -> bool:
+    """Whether ``aircraft`` trims at ``trim``."""
+    try:
+        aircraft.reset_to([trim[0]], [trim[1]])
+    except TrimError:
+        return False
+    return True
 
 
 def _comparisons(project: ProjectParams, maneuver_id: str, policies: dict[str, CompositeLSTMPolicy],
