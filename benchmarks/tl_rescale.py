@@ -72,9 +72,9 @@ def _flown(model: CompositeLSTMPolicy, project: ProjectParams, maneuver_id: str,
 
 
 def one(project: ProjectParams, aircraft: str, maneuver_id: str, rows: list[int], work: Path,
-        done: set[tuple[int, str, str]]) -> list[dict[str, Any]]:
+        done: set[tuple[int, str, str]], source_models: Path) -> list[dict[str, Any]]:
     """Every row not yet ``done`` on one aircraft and maneuver (and zero-shot as row -1)."""
-    target = as_target(project, aircraft)
+    target = as_target(project, aircraft)  # "target": the profile's own
     target = dataclasses.replace(target, evaluate=project.evaluate)  # the test: the evaluation's off-grid trims
     point = project.sweep.demo_trim
     flight, meta = record(make_aircraft("target", target.fleet), maneuver_id, *point, project.demos.pilot,
@@ -84,7 +84,7 @@ def one(project: ProjectParams, aircraft: str, maneuver_id: str, rows: list[int]
     write_references([demo], work / "references", project.references, project.demos.limits())
     observations, _ = read_demo(demo, project.demos.limits())
     reference = load_reference(work / "references" / demo.name)
-    source_dir = Path("models") / project.tl.source_stage / maneuver_id
+    source_dir = source_models / maneuver_id
     out = []
     if (-1, aircraft, maneuver_id) not in done:
         out.append({"row": -1, "aircraft": aircraft, "maneuver": maneuver_id,
@@ -150,13 +150,16 @@ def main() -> int:
     parser.add_argument("--maneuvers", default="split_s,chandelle")
     parser.add_argument("--rows", default=",".join(str(i) for i in range(len(ROWS))))
     parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--profile", default="", help="a params overlay (params-t38.yaml: its target is the T-38)")
+    parser.add_argument("--source-models", default="", help="the source policies (default models/<tl.source_stage>)")
     parser.add_argument("--json", default="reports/tl-rescale/records.json")
     parser.add_argument("--report", default="")
     parser.add_argument("--no-compatibility", action="store_true",
                         help="record the demos without the data-compatibility check (a model whose nz_g the check "
                              "refuses)")
     args = parser.parse_args()
-    project = load_params(args.params)
+    project = load_params(args.params, args.profile or None)
+    source_models = Path(args.source_models or f"models/{project.tl.source_stage}")
     if args.no_compatibility:
         unchecked = dataclasses.replace(project.demos.compatibility, enabled=False)
         project = dataclasses.replace(project, demos=dataclasses.replace(project.demos, compatibility=unchecked))
@@ -169,7 +172,7 @@ def main() -> int:
             done = {(r["row"], r["aircraft"], r["maneuver"]) for r in records}
             with tempfile.TemporaryDirectory(prefix="tl-rescale-") as work:
                 try:
-                    found = one(project, aircraft, maneuver_id, rows, Path(work), done)
+                    found = one(project, aircraft, maneuver_id, rows, Path(work), done, source_models)
                     records += [{**r, "demo_checked": not args.no_compatibility} for r in found]
                 except PilotcoreError as exc:  # a demo the aircraft cannot fly or the checks refuse: say so, go on
                     print(f"[tl-rescale] {aircraft} {maneuver_id}: skipped: {exc}", file=sys.stderr, flush=True)
