@@ -75,7 +75,9 @@ class ManeuverSteps:
     """``adapt.maneuver_timesteps``: a maneuver's own budget of environment steps (0: ``adapt.timesteps``)."""
 
     split_s: int = 0
+    """The Split-S's environment steps, one per ``env.period_s`` (0.05 s; 0: ``adapt.timesteps``)."""
     chandelle: int = 0
+    """The Chandelle's environment steps, one per ``env.period_s`` (0.05 s; 0: ``adapt.timesteps``)."""
 
 
 @dataclass(frozen=True)
