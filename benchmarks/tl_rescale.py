@@ -30,9 +30,9 @@ from pilotcore.data.io import atomic_path, write_json
 from pilotcore.errors import PilotcoreError
 from pilotcore.evaluate.coverage import off_grid_points
 from pilotcore.evaluate.rollout import WindowPolicyController, envelope_summary, evaluate_points
-from pilotcore.learn.bc import TorchPolicy, Windows, make_windows
+from pilotcore.learn.bc import TorchPolicy
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model
-from pilotcore.learn.transfer import demo_windows, fine_tune, transfer_model
+from pilotcore.learn.transfer import fine_tune, fit_windows, transfer_model
 from pilotcore.maneuvers.reference import demo_name, load_reference, write_references
 from pilotcore.stages import tl
 from pilotcore.stages.airframes import as_target
@@ -96,13 +96,10 @@ def one(project: ProjectParams, aircraft: str, maneuver_id: str, rows: list[int]
         model = transfer_model(load_model(source_dir)[0], config.tl)
         window = model.arch.window
         score = tl.flight_score(config, maneuver_id, reference) if config.tl.stop_on == "flight" else None
-        train, held = demo_windows(observations, window, config.tl.validation_fraction)
-        validation: Windows | None = held
-        if score is not None:
-            train, validation = make_windows({"demo": observations}, ["demo"], window), None
         start = time.perf_counter()
-        training = fine_tune(model, train, validation, config.tl, project.bc.reconstruction_weight,
-                             label=f"rescale {row} {aircraft} {maneuver_id}", threads=1, score=score)
+        training = fine_tune(model, *fit_windows(observations, window, config.tl), config.tl,
+                             project.bc.reconstruction_weight, label=f"rescale {row} {aircraft} {maneuver_id}",
+                             threads=1, score=score)
         out.append({"row": row, "aircraft": aircraft, "maneuver": maneuver_id,
                     "seconds": time.perf_counter() - start, "epochs_run": training["epochs_run"],
                     "kept_epoch": training.get("kept_epoch"), "adapter": training.get("adapter"),

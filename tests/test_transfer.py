@@ -135,7 +135,13 @@ def test_unfreezing_trains_the_top_encoder_layer_held_near_the_source(demo: np.n
 @pytest.mark.integration
 def test_stopping_on_flights_keeps_the_best_flown_epoch_and_fits_the_whole_demo(demo: np.ndarray) -> None:
     train, _ = transfer.demo_windows(demo, TINY.window, 0.15)
-    whole = transfer.make_windows({"demo": demo}, ["demo"], TINY.window)
+    config = transfer.TransferConfig(epochs=100, learning_rate=1e-2, stop_on="flight", flight_every=2,
+                                     flight_patience=3)
+    whole, held = transfer.fit_windows(demo, TINY.window, config)
+    assert held is None and np.array_equal(whole.inputs, transfer.make_windows({"demo": demo}, ["demo"],
+                                                                                TINY.window).inputs)
+    tail = transfer.fit_windows(demo, TINY.window, dataclasses.replace(config, stop_on="tail"))
+    assert tail[1] is not None and np.array_equal(tail[0].inputs, train.inputs)
     model = _model(train)
     scores = iter([(0.0, 0.05), (0.5, 0.02), (0.5, 0.01), (0.25, 0.001), (0.5, 0.03), (0.0, 0.2), (0.5, 0.01)])
     kept: dict[str, torch.Tensor] = {}
@@ -146,8 +152,6 @@ def test_stopping_on_flights_keeps_the_best_flown_epoch_and_fits_the_whole_demo(
             kept.update({k: v.clone() for k, v in flown.state_dict().items()})
         return {"completed": completed, "pqr_mse": pqr}
 
-    config = transfer.TransferConfig(epochs=100, learning_rate=1e-2, stop_on="flight", flight_every=2,
-                                     flight_patience=3)
     found = transfer.fine_tune(model, whole, None, config, threads=1, score=score)
     assert [f["epoch"] for f in found["flights"]] == [0, 2, 4, 6, 8, 10]  # three without a better one: stopped
     assert found["kept_epoch"] == 4 and found["epochs_run"] == 10

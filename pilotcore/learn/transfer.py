@@ -153,6 +153,14 @@ def demo_windows(observations: FloatArray, window: int, validation_fraction: flo
     return train, validation
 
 
+def fit_windows(observations: FloatArray, window: int, config: TransferConfig) -> tuple[Windows, Windows | None]:
+    """What :func:`fine_tune` fits and stops on: the whole demo and no held-out windows (``stop_on: flight``), else
+    :func:`demo_windows`' head and tail."""
+    if config.stop_on == "flight":
+        return make_windows({"demo": observations}, ["demo"], window), None
+    return demo_windows(observations, window, config.validation_fraction)
+
+
 class CommandAdapter(nn.Module):
     """Per command channel (throttle, elevator, aileron, rudder): target = exp(log_scale) x source + offset."""
 

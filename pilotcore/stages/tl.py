@@ -26,7 +26,7 @@ from pilotcore.data.io import atomic_path, without_wall_clock, write_json
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import PilotcoreError, TrimError
 from pilotcore.evaluate import paper
-from pilotcore.evaluate.coverage import coverage_record, fly_sets
+from pilotcore.evaluate.coverage import coverage_record, fly_sets, off_grid_points
 from pilotcore.evaluate.figures import plot_trajectories
 from pilotcore.evaluate.rollout import (
     Rollout,
@@ -36,13 +36,14 @@ from pilotcore.evaluate.rollout import (
     evaluate_points,
     fly_point,
 )
-from pilotcore.learn.bc import TorchPolicy, fit, make_windows, normaliser
+from pilotcore.learn.bc import TorchPolicy, fit, normaliser
 from pilotcore.learn.cores import torch_threads
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, parameter_counts, save_model
 from pilotcore.learn.transfer import (
     demo_windows,
     file_sha256,
     fine_tune,
+    fit_windows,
     trainable_names,
     transfer_model,
     validation_trims,
@@ -152,8 +153,7 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: TLInputs) -> 
     loaded, _ = load_model(source_model)
     tl = transfer_model(loaded, config)
     score = flight_score(project, maneuver_id, reference) if config.stop_on == "flight" else None
-    whole = make_windows({"demo": observations}, ["demo"], source.arch.window)
-    training = fine_tune(tl, whole if score else train, None if score else validation, config,
+    training = fine_tune(tl, *fit_windows(observations, source.arch.window, config), config,
                          project.bc.reconstruction_weight, label=f"tl {maneuver_id}", threads=project.bc.threads,
                          score=score)
     counts = parameter_counts(tl)
@@ -200,7 +200,9 @@ def flight_score(project: ProjectParams, maneuver_id: str, reference: FloatArray
     demo trim or the evaluation's off-grid trims), their completion rate and median PQR-MSE."""
     maneuver, config = maneuvers.get(maneuver_id), project.evaluate
     target = make_aircraft("target", project.fleet)
-    drawn = validation_trims(project.tl, config.envelope_vt_fps, config.envelope_h_ft)
+    tested = {project.sweep.demo_trim, *off_grid_points(config)}  # the test starts: never chosen on
+    drawn = [trim for trim in validation_trims(project.tl, config.envelope_vt_fps, config.envelope_h_ft)
+             if trim not in tested]
     trims = [trim for trim in drawn if trims_at(target, trim)]
     if not trims:
         raise PilotcoreError(f"tl.stop_on: flight: the target trims at none of the validation trims {drawn}")
