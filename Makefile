@@ -10,7 +10,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export DVC_NO_ANALYTICS := 1
 export JSBSIM_DEBUG := 0
 
-.PHONY: install browser pipeline pipeline-paper pipeline-t38 seeds serve test lint bench clean docs ui
+.PHONY: install browser pipeline pipeline-paper pipeline-t38 pipeline-fmu seeds serve test lint bench clean docs ui
 
 # torch first, so the local CPU wheel is taken; then everything else pinned by requirements.lock.
 $(STAMP): pyproject.toml requirements.lock
@@ -41,6 +41,13 @@ pipeline-t38: install
 	dvc pull --quiet datasets.dvc
 	set -f; infra/with-prefect-server dvc exp run --temp --name t38-$$(date +%Y%m%d-%H%M%S) \
 	  $$(pilot profile params-t38.yaml)
+
+# The FMU profile: the pipeline with the F-16 FMU that the fmu stage builds as the target (params-fmu.yaml, its
+# demonstrations in datasets/demos-fmu), as the DVC experiment fmu-seed-<SEED>; its tables, metrics, command,
+# machine and stage times go to reports/fmu-profile/seed-<SEED>/.
+pipeline-fmu: install
+	dvc pull --quiet datasets.dvc
+	infra/with-prefect-server pilot profile-run params-fmu.yaml --seed $(SEED)
 
 # The quick profile over SEEDS as DVC experiments seed-<n> (`dvc exp show` lists them; a seed already run on this
 # commit is kept), then the aggregate: reports/seeds.md, reports/seeds.json and the README's seeds block.

@@ -75,6 +75,47 @@ stages:
       - reports/demos:
           cache: false
 
+  fmu:
+    cmd: pilot fmu build --params params.yaml --source infra/fmu/f16 --out build/fmu/f16.fmu --metrics
+      metrics/fmu.json --report reports/fmu.md
+    deps:
+      - infra/fmu/f16
+      - pilotcore/__init__.py
+      - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/change.py
+      - pilotcore/aircraft/envelope.py
+      - pilotcore/aircraft/f16.py
+      - pilotcore/aircraft/fmu_backend.py
+      - pilotcore/aircraft/fmu_build.py
+      - pilotcore/aircraft/jsbsim_backend.py
+      - pilotcore/aircraft/params.py
+      - pilotcore/aircraft/source.py
+      - pilotcore/aircraft/state.py
+      - pilotcore/aircraft/tables.py
+      - pilotcore/aircraft/trim.py
+      - pilotcore/data/__init__.py
+      - pilotcore/data/io.py
+      - pilotcore/data/schema.py
+      - pilotcore/errors.py
+      - pilotcore/evaluate/__init__.py
+      - pilotcore/evaluate/equivalence.py
+      - pilotcore/kernels.py
+      - pilotcore/settings.py
+      - pilotcore/stages/__init__.py
+      - pilotcore/stages/fmu.py
+      - pilotcore/stages/project.py
+      - pilotcore/units.py
+    params:
+      - aircraft.source
+    outs:
+      - build/fmu/f16.fmu
+      - build/fmu/f16.mapping.yaml
+      - reports/fmu.md:
+          cache: false
+    metrics:
+      - metrics/fmu.json:
+          cache: false
+
   sweep:
     cmd: pilot sweep --params params.yaml --references data/references --out data/sweep --metrics metrics/sweep.json
       --report reports/sweep.md --recording recordings/sweep.rrd
@@ -144,6 +185,7 @@ stages:
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/fmu_backend.py
       - pilotcore/aircraft/interface.py
       - pilotcore/aircraft/jsbsim_backend.py
       - pilotcore/aircraft/params.py
@@ -212,6 +254,7 @@ stages:
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/fmu_backend.py
       - pilotcore/aircraft/interface.py
       - pilotcore/aircraft/jsbsim_backend.py
       - pilotcore/aircraft/params.py
@@ -287,6 +330,7 @@ stages:
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/fmu_backend.py
       - pilotcore/aircraft/interface.py
       - pilotcore/aircraft/jsbsim_backend.py
       - pilotcore/aircraft/params.py
@@ -356,6 +400,9 @@ stages:
       - models/bc
       - ${demos.folder}
       - data/references
+      # The FMU target (params-fmu.yaml) flies it; any other target leaves it unused.
+      - build/fmu/f16.fmu
+      - build/fmu/f16.mapping.yaml
       - flows/__init__.py
       - flows/tl.py
       - pilotcore/__init__.py
@@ -363,6 +410,7 @@ stages:
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/fmu_backend.py
       - pilotcore/aircraft/interface.py
       - pilotcore/aircraft/jsbsim_backend.py
       - pilotcore/aircraft/params.py
@@ -428,6 +476,8 @@ stages:
     deps:
       - models/tl
       - data/references
+      - build/fmu/f16.fmu
+      - build/fmu/f16.mapping.yaml
       - flows/__init__.py
       - flows/adapt.py
       - pilotcore/__init__.py
@@ -436,6 +486,7 @@ stages:
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
+      - pilotcore/aircraft/fmu_backend.py
       - pilotcore/aircraft/interface.py
       - pilotcore/aircraft/jsbsim_backend.py
       - pilotcore/aircraft/params.py

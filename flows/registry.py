@@ -95,6 +95,13 @@ STAGES = (
     Stage("demo_figures", ("pilotcore.evaluate.figures", "pilotcore.data.demos"), command="demos plot", outputs=(
         PathOption("--out", "reports/demos", "Folder of the PNG figures."),
     )),
+    Stage("fmu", ("pilotcore.stages.fmu",), command="fmu build", inputs=(
+        PathOption("--source", "infra/fmu/f16", "The source FMU: model description, C sources, mapping."),
+    ), outputs=(
+        PathOption("--out", "build/fmu/f16.fmu", "The FMU to write (its mapping goes beside it)."),
+        PathOption("--metrics", "metrics/fmu.json", "Metrics JSON: the equivalence with the source F-16."),
+        PathOption("--report", "reports/fmu.md", "Markdown table of the equivalence."),
+    )),
     Stage("sweep", ("flows.sweep",), inputs=(
         PathOption("--references", "data/references", "Folder of references.", keyword="references_dir"),
     ), outputs=(

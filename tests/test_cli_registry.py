@@ -28,6 +28,7 @@ OTHER_OPTIONS = {
     ("trim-grid",): {"--params", "--json"},
     ("references",): {"--params"},
     ("demos", "plot"): {"--params"},
+    ("fmu", "build"): {"--params"},
     ("sweep",): {"--params", "--json"},
     ("bc",): {"--params", "--json"},
     ("cdagger",): {"--params", "--method", "--json"},

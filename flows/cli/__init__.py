@@ -29,7 +29,7 @@ from pilotcore.errors import PilotcoreError
 COMMAND_MODULES = ("flows.cli.aircraft", "flows.cli.stages", "flows.cli.flight", "flows.cli.review",
                    "flows.cli.pipeline")
 """Modules whose commands are commands of ``pilot`` itself, in the order ``pilot --help`` lists them."""
-GROUP_MODULES = ("flows.cli.bench", "flows.cli.demos")
+GROUP_MODULES = ("flows.cli.bench", "flows.cli.demos", "flows.cli.fmu")
 """Modules that are one command of ``pilot`` each (named as the module), their commands its subcommands; the
 module's docstring is the command's help."""
 

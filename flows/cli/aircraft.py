@@ -26,7 +26,7 @@ from pilotcore.stages.project import load_params, source_params
 app = typer.Typer()
 
 AircraftOption = Annotated[str, typer.Option(
-    "--aircraft", help="source (f16), or for trim also target, updated_target, jsbsim:<model>.")]
+    "--aircraft", help="source (f16), or for trim also target, updated_target, jsbsim:<model>, fmu:<path>.")]
 XcgOption = Annotated[float | None, typer.Option("--xcg", help="CG position, fraction of mean chord.")]
 TurnOption = Annotated[float, typer.Option("--turn-rate-rps", help="Coordinated-turn rate, rad/s (0: level).")]
 PullUpOption = Annotated[float, typer.Option("--pull-up-rate-rps", help="Wings-level pull-up rate, rad/s.")]

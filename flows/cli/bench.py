@@ -36,13 +36,15 @@ def bench_sim_command(
     params: ParamsOption = Path("params.yaml"),
     sizes: Annotated[str | None, typer.Option("--sizes", help="Comma-separated batch sizes.")] = None,
     min_seconds: Annotated[float | None, typer.Option("--min-seconds", help="Seconds per measurement.")] = None,
+    fmu: Annotated[str, typer.Option("--fmu", help="Also an FMU target (its mapping beside it), at N = 1 and 16.")]
+    = "",
     as_json: JsonOption = False,
 ) -> None:
-    """Source-model aircraft-steps/s at several batch sizes vs JSBSim's f16 in the same run."""
+    """Source-model aircraft-steps/s at several batch sizes vs JSBSim's f16 (and an FMU) in the same run."""
     project = load_params(params)
     batch_sizes = project.bench.batch_sizes if sizes is None else tuple(int(s) for s in sizes.split(","))
     seconds = project.bench.min_seconds if min_seconds is None else min_seconds
-    result = bench_sim(source_params(project), batch_sizes, seconds)
+    result = bench_sim(source_params(project), batch_sizes, seconds, fmu=fmu)
     if as_json:
         print_json(result)
         return
@@ -56,6 +58,9 @@ def bench_sim_command(
     for row in result["jsbsim_interface"]:
         typer.echo(f"{'target':>10} {row['n']:>6} {row['aircraft_steps_per_s']:>14,.0f} "
                    f"{row['aircraft_steps_per_s'] / reference:>9.2f}   (JSBSim through JSBSimAircraft)")
+    for row in result["fmu_interface"]:
+        typer.echo(f"{'fmu':>10} {row['n']:>6} {row['aircraft_steps_per_s']:>14,.0f} "
+                   f"{row['aircraft_steps_per_s'] / reference:>9.2f}   ({row['fmu']} through FmuAircraft)")
     typer.echo(f"second process start: {result['process_start']['second_process_s']:.2f} s")
 
 

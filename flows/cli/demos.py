@@ -34,7 +34,8 @@ def demos_record_command(
     vt_fps: VtOption,
     h_ft: HOption,
     out: Annotated[Path, typer.Option("--out", help="Output Parquet.")],
-    aircraft: Annotated[str, typer.Option("--aircraft", help="source, target, updated_target, jsbsim:<model>.")]
+    aircraft: Annotated[str, typer.Option(
+        "--aircraft", help="source, target, updated_target, jsbsim:<model>, fmu:<path>.")]
     = "target",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the pilot's tremor.")] = 0,
     allow_incomplete: Annotated[bool, typer.Option("--allow-incomplete", help="Write even if not completed.")]

@@ -57,7 +57,8 @@ def eval_command(
     h_ft: Annotated[str, typer.Option("--h-ft", help="Trim altitude ft, or a grid start:stop:step.")],
     policy: Annotated[str, typer.Option("--policy", help="ndi (the expert, source only) or a model directory.")]
     = "ndi",
-    aircraft: Annotated[str, typer.Option("--aircraft", help="source, target, updated_target, jsbsim:<model>.")]
+    aircraft: Annotated[str, typer.Option(
+        "--aircraft", help="source, target, updated_target, jsbsim:<model>, fmu:<path>.")]
     = "source",
     perturb: Annotated[bool, typer.Option("--perturb", help="Start from a seeded perturbed state.")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the perturbation.")] = 0,

@@ -1,8 +1,9 @@
 """How large a design change is: the change scaled by a factor, and the measured deviation of the dynamics.
 
-A change is the difference between two :class:`TargetParams` of one JSBSim model (the target and the
-updated target). :func:`scaled_change` gives the aircraft at a fraction of it (0: the target, 1: the updated
-target, above 1: further along the same direction), for the change-size sweeps. :func:`dynamics_deviation`
+A change is the difference between two parameter sets of one black box (the target and the updated target):
+two :class:`TargetParams` of one JSBSim model, or two :class:`FmuParams` of one FMU (its own parameters and the
+backend's authority and lag). :func:`scaled_change` gives the aircraft at a fraction of it (0: the target, 1:
+the updated target, above 1: further along the same direction), for the change-size sweeps. :func:`dynamics_deviation`
 measures the change in the aircraft's response: the same doublet on each surface from the same trim, flown
 by both aircraft, compared in body rates.
 """
@@ -10,11 +11,13 @@ by both aircraft, compared in body rates.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.aircraft.fmu_backend import FmuAircraft, FmuParams, describe
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams, model_mass_balance
 from pilotcore.data.schema import ObsIndex
 from pilotcore.errors import ConfigError
@@ -33,16 +36,47 @@ def _values(params: TargetParams, own: dict[str, float]) -> dict[str, float]:
     return out | {name: getattr(params, name) for name in _NEUTRAL}
 
 
-def differences(nominal: TargetParams, updated: TargetParams) -> list[tuple[str, float, float]]:
+def _fmu_values(params: FmuParams) -> dict[str, float]:
+    """Every changeable quantity of an FMU target: its parameters (the FMU's start values where not set) and the
+    backend's authority and lag."""
+    starts = describe(Path(params.fmu)).parameter_starts
+    return {**starts, **params.parameter_values()} | {name: getattr(params, name) for name in _NEUTRAL
+                                                        if name != "cg_aft_in"}
+
+
+def _fmu_pair(nominal: Any, updated: Any) -> bool:
+    """Whether the change is between two FMU parameter sets (refused when it mixes backends or FMUs)."""
+    kinds = (isinstance(nominal, FmuParams), isinstance(updated, FmuParams))
+    if kinds[0] != kinds[1] or (kinds[0] and (nominal.fmu, nominal.mapping) != (updated.fmu, updated.mapping)):
+        raise ConfigError(f"a change is between two parameter sets of one model; got {nominal.model} and "
+                          f"{updated.model}")
+    return kinds[0]
+
+
+def differences(nominal: Any, updated: Any) -> list[tuple[str, float, float]]:
     """(parameter, nominal value, updated value) of every quantity the change moves, with 'keep the model's'
     replaced by the model's own value."""
+    if _fmu_pair(nominal, updated):
+        a, b = _fmu_values(nominal), _fmu_values(updated)
+        return [(name, a[name], b[name]) for name in a if a[name] != b[name]]
     own = model_mass_balance(nominal.model)
     a, b = _values(nominal, own), _values(updated, own)
     return [(name, a[name], b[name]) for name in a if a[name] != b[name]]
 
 
-def scaled_change(nominal: TargetParams, updated: TargetParams, size: float) -> TargetParams:
+def _scaled_fmu(nominal: FmuParams, updated: FmuParams, size: float) -> FmuParams:
+    a, b = _fmu_values(nominal), _fmu_values(updated)
+    moved = {name: a[name] + size * (b[name] - a[name]) for name in a}
+    backend: dict[str, Any] = {name: moved.pop(name) for name in _NEUTRAL if name != "cg_aft_in"}
+    changed = dataclasses.replace(nominal.with_parameters(moved), **backend)
+    changed.validate(f"change x{size:g}")
+    return changed
+
+
+def scaled_change(nominal: Any, updated: Any, size: float) -> Any:
     """The aircraft ``size`` of the way from ``nominal`` to ``updated`` (every quantity moved linearly)."""
+    if _fmu_pair(nominal, updated):
+        return nominal if size == 0.0 else updated if size == 1.0 else _scaled_fmu(nominal, updated, size)
     if (nominal.model, nominal.fbw_override) != (updated.model, updated.fbw_override):
         raise ConfigError(f"a change is between two parameter sets of one model; got {nominal.model} and "
                           f"{updated.model}")
@@ -52,11 +86,11 @@ def scaled_change(nominal: TargetParams, updated: TargetParams, size: float) -> 
         return updated
     own = model_mass_balance(nominal.model)
     a, b = _values(nominal, own), _values(updated, own)
-    moved = {name: a[name] + size * (b[name] - a[name]) for name in a}
+    moved: dict[str, Any] = {name: a[name] + size * (b[name] - a[name]) for name in a}
     mass_changed = any(moved[name] != a[name] for name, _ in _MASS)
     if not mass_changed:
         moved |= {name: getattr(nominal, name) for name, _ in _MASS}
-    changed = dataclasses.replace(nominal, **moved)  # type: ignore[arg-type]
+    changed = dataclasses.replace(nominal, **moved)
     changed.validate(f"change x{size:g}")
     return changed
 
@@ -78,10 +112,10 @@ class Probe:
     """Length of the record, from the start of the doublet, s."""
 
 
-def rate_responses(params: TargetParams, probe: Probe) -> FloatArray:
+def rate_responses(params: TargetParams | FmuParams, probe: Probe) -> FloatArray:
     """(3 surfaces, samples, 3 rates): P, Q, R minus their trim values after a doublet on the elevator, the
     aileron and the rudder, each from a fresh trim."""
-    aircraft = JSBSimAircraft(params)
+    aircraft: Any = FmuAircraft(params) if isinstance(params, FmuParams) else JSBSimAircraft(params)
     every = 1
     n = round(probe.seconds / aircraft.dt_s)
     pulse = round(probe.pulse_s / aircraft.dt_s)
@@ -100,7 +134,7 @@ def rate_responses(params: TargetParams, probe: Probe) -> FloatArray:
     return out
 
 
-def dynamics_deviation(nominal: TargetParams, updated: TargetParams, probe: Probe | None = None) -> dict[str, Any]:
+def dynamics_deviation(nominal: Any, updated: Any, probe: Probe | None = None) -> dict[str, Any]:
     """The relative change of the body-rate response to each surface's doublet: ``|w_updated - w_nominal| /
     |w_nominal|`` over the record (the response's own axis and the cross-coupled ones together), per surface,
     and their maximum (``deviation``): 0 for the same aircraft, 0.5 when a response is half as large."""

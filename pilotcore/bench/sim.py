@@ -1,4 +1,4 @@
-"""Throughput of the source model against JSBSim's f16, measured in the same process.
+"""Throughput of the source model against JSBSim's f16 (and, given one, an FMU target), in the same process.
 
 Each source batch size is stepped one call per step from Python, as an environment steps it, with RK4 at
 ``dt_s`` and the actuators on; JSBSim is stepped the way a target backend would (four command writes and
@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from pilotcore.aircraft.fmu_backend import FmuAircraft, FmuParams
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, TargetParams
 from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.source import SourceAircraft, normalise_controls
@@ -150,6 +151,25 @@ def bench_jsbsim_interface(model: str, batch_sizes: Sequence[int], min_seconds: 
     return rows
 
 
+def bench_fmu_interface(fmu: str, batch_sizes: Sequence[int], min_seconds: float) -> list[dict[str, Any]]:
+    """An FMU target through pilotcore's interface (FmuAircraft.step, one call per step), per batch size."""
+    rows = []
+    for n in batch_sizes:
+        aircraft = FmuAircraft(FmuParams.from_mapping({"model": f"fmu:{fmu}"}, "--fmu"))
+        aircraft.reset_to(np.full(n, PAPER_TRIM[0]), np.full(n, PAPER_TRIM[1]))
+        commands = aircraft.trim_commands
+
+        def run_steps(k: int, aircraft: Any = aircraft, commands: np.ndarray = commands) -> None:
+            for _ in range(k):
+                aircraft.step(commands)
+                aircraft.observation()
+
+        rows.append({"fmu": fmu, "n": n, "dt_s": aircraft.dt_s,
+                     "aircraft_steps_per_s": _best_rate(run_steps, max(1, 500 // n), min_seconds) * n})
+        aircraft.close()
+    return rows
+
+
 _COLD_START = (
     "import time; t0 = time.perf_counter(); import numpy as np; "
     "from pilotcore.aircraft import f16; from pilotcore.aircraft.params import AircraftParams; "
@@ -172,9 +192,11 @@ def process_start_seconds() -> dict[str, float]:
 
 
 def bench_sim(
-    params: AircraftParams, batch_sizes: Sequence[int], min_seconds: float, models: Sequence[str] = ("f16",)
+    params: AircraftParams, batch_sizes: Sequence[int], min_seconds: float, models: Sequence[str] = ("f16",),
+    fmu: str = "",
 ) -> dict[str, Any]:
-    """The ``pilot bench sim --json`` object."""
+    """The ``pilot bench sim --json`` object; with ``fmu``, that FMU through :class:`FmuAircraft` at N = 1 and 16
+    beside JSBSim through :class:`JSBSimAircraft` and the source, all in this run."""
     start = process_start_seconds()
     source = bench_source(params, batch_sizes, min_seconds)
     jsb = [bench_jsbsim(model, min_seconds) for model in models]
@@ -185,6 +207,7 @@ def bench_sim(
         "source": source,
         "jsbsim": jsb,
         "jsbsim_interface": interface,
+        "fmu_interface": bench_fmu_interface(fmu, (1, 16), min_seconds) if fmu else [],
         "best_ratio_vs_jsbsim": max(r["aircraft_steps_per_s"] for r in source) / reference,
         "n1_ratio_vs_jsbsim": None if single is None else single["aircraft_steps_per_s"] / reference,
         "process_start": start,

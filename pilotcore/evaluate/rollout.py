@@ -135,6 +135,7 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
     reasons = [""] * n
     alive = np.ones(n, dtype=bool)
     held = aircraft.trim_commands
+    fault = getattr(aircraft, "fault", lambda row: "")  # a black box whose call failed says why (an FMU's)
     for k in range(reference.shape[0]):
         omega_ref = np.repeat(reference[k : k + 1, REFERENCE_RATES], n, axis=0)
         omega_dot_ref = np.repeat(reference[k : k + 1, REFERENCE_RATE_DERIVATIVES], n, axis=0)
@@ -147,7 +148,7 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
         deviation = np.abs(obs[:, _RATE_COLUMNS] - omega_ref).max(axis=1)
         ending = alive & (departed(obs) | (deviation > config.pqr_deviation_limit_rps))
         for i in np.flatnonzero(ending).tolist():
-            reason = departure_reason(obs[i]) or (
+            reason = fault(i) or departure_reason(obs[i]) or (
                 f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}")
             reasons[i] = f"{reason} at t={obs[i, ObsIndex.T_S]:.2f} s"
         alive &= ~ending

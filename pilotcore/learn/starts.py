@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from pilotcore.aircraft.change import Probe, dynamics_deviation, scaled_change
-from pilotcore.aircraft.jsbsim_backend import SURFACE_LIMITS_DEG, JSBSimAircraft, TargetParams, perturbation
+from pilotcore.aircraft.factory import Target, target_aircraft
+from pilotcore.aircraft.jsbsim_backend import SURFACE_LIMITS_DEG, perturbation
 from pilotcore.data.schema import ObsIndex
 from pilotcore.evaluate.rollout import Controller, Rollout, RolloutConfig, envelope_summary, fly_reference
 from pilotcore.learn.residual import AdaptConfig, c_rl_for
@@ -98,7 +99,7 @@ class Designs:
     """The aircraft at each size of the change from ``nominal`` to ``updated``, its measured deviation at the
     probe trim and the C_RL the configured rule gives it, each measured once."""
 
-    def __init__(self, nominal: TargetParams, updated: TargetParams, config: AdaptConfig, probe: Probe,
+    def __init__(self, nominal: Target, updated: Target, config: AdaptConfig, probe: Probe,
                  excursion: float) -> None:
         self.nominal, self.updated, self.config, self.probe, self.excursion = nominal, updated, config, probe, excursion
         self._designs: dict[float, Design] = {}
@@ -125,10 +126,10 @@ class Designs:
 
 def fly_starts(starts: Sequence[Start], designs: Designs, controller: Callable[[list[float]], Controller],
                reference: Any, maneuver: Maneuver, config: RolloutConfig) -> list[Rollout]:
-    """Fly ``controller(c_rl per start)`` from every start at once, each on its own design (one batched JSBSim
-    aircraft), perturbed starts set through JSBSim's initial conditions."""
+    """Fly ``controller(c_rl per start)`` from every start at once, each on its own design (one batched
+    black-box aircraft), perturbed starts set through the target's initial conditions."""
     chosen = [designs(start.size) for start in starts]
-    aircraft = JSBSimAircraft(designs.nominal)
+    aircraft = target_aircraft(designs.nominal)
     aircraft.reset_to([s.vt_fps for s in starts], [s.h_ft for s in starts], params=[d.params for d in chosen])
     for row, start in enumerate(starts):
         if start.perturb_seed is not None:

@@ -16,7 +16,8 @@ from typing import Any
 import yaml
 
 from pilotcore import maneuvers
-from pilotcore.aircraft.factory import Fleet
+from pilotcore.aircraft.factory import Fleet, Target
+from pilotcore.aircraft.fmu_backend import FmuParams, is_fmu_name
 from pilotcore.aircraft.jsbsim_backend import TargetParams
 from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.source import SimConfig
@@ -273,9 +274,13 @@ def _adapt(raw: Any) -> AdaptConfig:
     return from_mapping(AdaptConfig, raw, "adapt")
 
 
-def target_params(aircraft: Mapping[str, Any], name: str) -> TargetParams:
-    """The validated :class:`TargetParams` of ``aircraft.<name>`` (target or updated_target)."""
-    return TargetParams.from_mapping(aircraft.get(name) or {}, f"aircraft.{name}")
+def target_params(aircraft: Mapping[str, Any], name: str) -> Target:
+    """The validated parameters of ``aircraft.<name>`` (target or updated_target): an FMU's where its model is
+    ``fmu:<path>``, a JSBSim model's otherwise."""
+    section = aircraft.get(name) or {}
+    if isinstance(section, Mapping) and is_fmu_name(str(section.get("model", ""))):
+        return FmuParams.from_mapping(section, f"aircraft.{name}", built_later=True)
+    return TargetParams.from_mapping(section, f"aircraft.{name}")
 
 
 AIRCRAFT_SECTIONS = ("source", "target", "updated_target")

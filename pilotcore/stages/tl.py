@@ -20,6 +20,8 @@ import torch
 
 from pilotcore import maneuvers
 from pilotcore.aircraft.factory import make_aircraft
+from pilotcore.aircraft.fmu_backend import FmuAircraft, FmuParams
+from pilotcore.aircraft.fmu_backend import heavier as fmu_heavier
 from pilotcore.aircraft.jsbsim_backend import JSBSimAircraft, gross_weight_lbf, heavier, model_mass_balance
 from pilotcore.data.demos import read_demo
 from pilotcore.data.io import atomic_path, without_wall_clock, write_json
@@ -260,19 +262,27 @@ def _comparisons(project: ProjectParams, maneuver_id: str, policies: dict[str, C
     return rows, generalisation
 
 
+def _heavier(params: Any, fraction: float, point: tuple[float, float]) -> tuple[Any, float]:
+    """The target made heavier by ``fraction`` of its gross weight (inertias scaled alike) and its weight."""
+    if isinstance(params, FmuParams):
+        heavy_fmu, weight = fmu_heavier(params, fraction)
+        return FmuAircraft(heavy_fmu), weight
+    base_mass, gross = model_mass_balance(params.model), gross_weight_lbf(params, *point)
+    return JSBSimAircraft(heavier(params, fraction, gross, base_mass)), gross * (1.0 + fraction)
+
+
 def _weight_sweep(project: ProjectParams, maneuver_id: str, tl: CompositeLSTMPolicy, reference: FloatArray,
                   runs: dict[str, Rollout]) -> list[dict[str, Any]]:
     """TL on the target made heavier by each ``tl.weight_sweep`` fraction (inertias scaled alike); the flights go
     into ``runs``. The updated target of params.yaml is +20 % here; the adapt stage flies it by name."""
     maneuver, point = maneuvers.get(maneuver_id), project.sweep.demo_trim
     base_params = project.fleet.targets["target"]
-    base_mass, gross = model_mass_balance(base_params.model), gross_weight_lbf(base_params, *point)
     sweep = []
     for fraction in project.tl.weight_sweep:
-        heavy = JSBSimAircraft(heavier(base_params, fraction, gross, base_mass))
+        heavy, weight = _heavier(base_params, fraction, point)
         run = _evaluate(heavy, tl, reference, maneuver, project, point)
         runs[f"tl_weight+{100 * fraction:g}%"] = run
-        sweep.append({"weight_increase": fraction, "weight_lbf": gross * (1.0 + fraction),
+        sweep.append({"weight_increase": fraction, "weight_lbf": weight,
                       **eval_record(run, maneuver_id, f"target+{100 * fraction:g}% weight", "tl", "")})
     return sweep
 
