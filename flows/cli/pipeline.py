@@ -67,8 +67,18 @@ def _settings(overlay: Path, params: Path) -> list[str]:
     if not overlay.is_file():
         raise PilotcoreError(f"{overlay}: no such profile file")
     load_params(params, overlay)
-    return [f"{params}:{key}={json.dumps(value, separators=(',', ':'))}"
+    base = read_yaml(params)
+    return [f"{params}:{'' if _present(base, key) else '+'}{key}={json.dumps(value, separators=(',', ':'))}"
             for key, value in _leaves(dict(read_yaml(overlay)))]
+
+
+def _present(base: Any, dotted: str) -> bool:
+    """Whether params.yaml has the key ``dotted``: a key it lacks is added (``-S +key=value``), not overridden."""
+    for part in dotted.split("."):
+        if not isinstance(base, dict) or part not in base:
+            return False
+        base = base[part]
+    return True
 
 
 @app.command("profile")
