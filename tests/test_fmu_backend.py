@@ -273,3 +273,27 @@ def test_an_fmu_flies_open_loop_like_the_source_at_a_coarser_step(fmu: Path, tmp
     flown, own = aircraft.observation()[0], source.observation()[0]
     assert np.abs(flown[1:13] - own[1:13]).max() < 1e-8
     assert dataclasses.asdict(AircraftParams())["weight_lbf"] == 20490.446
+
+
+@pytest.mark.unit
+def test_an_fmu_call_that_fails_mid_flight_ends_that_rollout_with_the_fmus_message(fmu: Path) -> None:
+    """The F-16 FMU refuses a non-finite input in fmi2DoStep: that instance stops with the FMU's own message,
+    the other rows fly on, and the rollout's reason is the FMU's."""
+    aircraft = FmuAircraft(_params(fmu))
+    aircraft.reset_to([750.0, 750.0], [15000.0, 15000.0])
+    commands = aircraft.trim_commands
+    commands[0, 1] = np.nan
+    aircraft.step(commands)
+    assert "fmi2DoStep at t=0.00 s failed" in aircraft.fault(0) and "elevator_cmd_deg" in aircraft.fault(0)
+    assert aircraft.fault(1) == ""
+    obs = aircraft.observation()
+    assert np.isnan(obs[0, ObsIndex.VT_FPS]) and np.isfinite(obs[1]).all()
+
+    # A design that diverges once it flies: a pitch inertia of 1e-30 slug ft^2, started at the nominal trim.
+    fragile = _params(fmu, parameters={"jy_slugft2": 1e-30})
+    diverging = FmuAircraft(fragile)
+    diverging._trim_cache[(750.0, 15000.0, fragile)] = FmuAircraft(_params(fmu)).trim(750.0, 15000.0)
+    diverging.reset_to([750.0], [15000.0])
+    (run,) = fly_reference(diverging, _Held(), _level_reference(1.0), maneuver("split_s"), RolloutConfig(), ["x"])
+    assert run.terminated_reason.startswith("fmu f16.fmu: fmi2DoStep at t=0.00 s failed"), run.terminated_reason
+    assert "the state became non-finite" in run.terminated_reason and not run.completed

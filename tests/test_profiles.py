@@ -42,6 +42,25 @@ def test_the_printed_options_reproduce_the_overlay(repo_root: Path, monkeypatch:
 
 
 @pytest.mark.unit
+def test_a_profile_that_adds_keys_is_reproduced_by_dvcs_own_overrides(repo_root: Path, tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """params-fmu.yaml adds keys params.yaml lacks (the FMU's parameters): they are printed as ``+key=value``, and
+    DVC's override of params.yaml with the printed options gives the overlay exactly."""
+    from dvc.utils.hydra import apply_overrides
+
+    monkeypatch.chdir(repo_root)
+    result = CliRunner().invoke(app, ["profile", "params-fmu.yaml"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert any(line.startswith("-S params.yaml:+aircraft.updated_target.parameters.") for line in lines)
+    copy = tmp_path / "params.yaml"
+    copy.write_text((repo_root / "params.yaml").read_text())
+    apply_overrides(str(copy), [line.split(" ", 1)[1].removeprefix("params.yaml:") for line in lines])
+    base = dict(read_yaml(repo_root / "params.yaml"))
+    assert read_yaml(copy) == overlaid(base, read_yaml(repo_root / "params-fmu.yaml"))
+
+
+@pytest.mark.unit
 def test_a_bad_profile_is_refused_in_one_line(tmp_path: Path, repo_root: Path) -> None:
     (tmp_path / "typo.yaml").write_text(yaml.safe_dump({"bc": {"epochz": 3}}))
     result = CliRunner().invoke(app, ["profile", str(tmp_path / "typo.yaml"), "--params",

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -433,34 +434,47 @@ def _extract(fmu: Path) -> Path:
 
 
 class _Log:
-    """The FMU's log messages (the last ones kept), for the line that names a failure."""
+    """The FMU log messages of every instance in this process, by instance name (the last few kept), for the line
+    that names a failure. One logger serves all instances: fmpy's logger proxy calls the logger registered last."""
 
     def __init__(self) -> None:
-        self.messages: list[str] = []
+        self.messages: dict[bytes, list[str]] = {}
+        self.callbacks: Any = None
 
     def __call__(self, component: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
-        self.messages = [*self.messages[-4:], message.decode("utf-8", "replace")]
+        self.messages[instance] = [*self.messages.get(instance, [])[-4:], message.decode("utf-8", "replace")]
 
-    def last(self) -> str:
-        return f": {self.messages[-1]}" if self.messages else ""
+    def last(self, instance: str) -> str:
+        found = self.messages.get(instance.encode())
+        return f": {found[-1]}" if found else ""
+
+    def forget(self, instance: str) -> None:
+        self.messages.pop(instance.encode(), None)
+
+    def callbacks_struct(self) -> Any:
+        """The FMI callbacks every instance is given (made once)."""
+        if self.callbacks is None:
+            from fmpy import calloc, free
+            from fmpy.fmi2 import (
+                fmi2CallbackAllocateMemoryTYPE,
+                fmi2CallbackFreeMemoryTYPE,
+                fmi2CallbackFunctions,
+                fmi2CallbackLoggerTYPE,
+            )
+            from fmpy.logging import addLoggerProxy
+
+            callbacks = fmi2CallbackFunctions()
+            callbacks.logger = fmi2CallbackLoggerTYPE(self)
+            callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            addLoggerProxy(ctypes.byref(callbacks))
+            self.callbacks = callbacks
+        return self.callbacks
 
 
-def _callbacks(log: _Log) -> Any:
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (
-        fmi2CallbackAllocateMemoryTYPE,
-        fmi2CallbackFreeMemoryTYPE,
-        fmi2CallbackFunctions,
-        fmi2CallbackLoggerTYPE,
-    )
-    from fmpy.logging import addLoggerProxy
-
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(log)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(ctypes.byref(callbacks))
-    return callbacks
+_LOG = _Log()
+_NAMES = itertools.count()
+"""Numbers the FMU instances of this process, so each has its own name in the log."""
 
 
 class _Instance:
@@ -469,18 +483,18 @@ class _Instance:
     def __init__(self, md: FmuDescription, unzipped: Path, mapping: FmuMapping, index: int) -> None:
         from fmpy.fmi2 import FMU2Slave
 
-        self.md, self.mapping, self.log = md, mapping, _Log()
-        self.callbacks = _callbacks(self.log)
+        self.md, self.mapping = md, mapping
+        self.name = f"pilotcore-{next(_NAMES)}" + ("-trim" if index < 0 else "")
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier=md.model_identifier,
-                               instanceName=f"pilotcore-{index}" if index >= 0 else "pilotcore-trim")
-        self.slave.instantiate(callbacks=self.callbacks)
+                               instanceName=self.name)
+        self.slave.instantiate(callbacks=_LOG.callbacks_struct())
         self.initialised = False
         self.out_refs = [v.reference for v in mapping.outputs.values()]
         self.out_scale = np.array([v.sign * v.factor for v in mapping.outputs.values()])
         self.in_refs = [v.reference for v in mapping.inputs]
 
     def fail(self, what: str, exc: BaseException) -> PilotcoreError:
-        return PilotcoreError(f"fmu {self.md.path.name}: {what} failed ({_one_line(exc)}){self.log.last()}")
+        return PilotcoreError(f"fmu {self.md.path.name}: {what} failed ({_one_line(exc)}){_LOG.last(self.name)}")
 
     def start(self, state: Mapping[str, float], model_commands: FloatArray, parameters: Mapping[str, float]) -> None:
         """Reset and initialise at ``state`` (pilotcore units, keys of :data:`_INITIAL`) holding
@@ -528,6 +542,7 @@ class _Instance:
             if self.initialised:
                 self.slave.terminate()
             self.slave.freeInstance()
+        _LOG.forget(self.name)
 
 
 _OUT_COLUMNS = [int(column) for column, _ in _OUTPUTS.values()]
