@@ -171,6 +171,10 @@ def test_bad_fmus_and_mappings_are_one_line_each(fmu: Path, tmp_path: Path) -> N
     exchange = _model_exchange_only(fmu, tmp_path / "me")
     with pytest.raises(ConfigError, match="model exchange only"):
         _params(exchange)
+    once = _model_exchange_only(fmu, tmp_path / "once", (b'canBeInstantiatedOnlyOncePerProcess="false"',
+                                                      b'canBeInstantiatedOnlyOncePerProcess="true"'))
+    with pytest.raises(ConfigError, match="instantiated only once per process"):
+        _params(once)
     wrong = _copy(fmu, tmp_path / "wrong", {"inputs": {**_mapping(fmu)["inputs"],
                                                       "elevator": {"variable": "stabilator_deg", "limit": 25.0}}})
     with pytest.raises(ConfigError, match=r"inputs.elevator.variable: the FMU f16.fmu has no variable 'stabilator"):
@@ -194,15 +198,18 @@ def _mapping(fmu: Path) -> dict[str, object]:
     return loaded
 
 
-def _model_exchange_only(fmu: Path, folder: Path) -> Path:
-    """The FMU with its model description saying model exchange instead of co-simulation."""
+def _model_exchange_only(fmu: Path, folder: Path, edit: tuple[bytes, bytes] | None = None) -> Path:
+    """The FMU with its model description saying model exchange instead of co-simulation (or with ``edit``, a
+    (text, replacement) pair, made instead)."""
     folder.mkdir()
     out = folder / "f16.fmu"
     with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(out, "w") as target:
         for item in source.infolist():
             data = source.read(item.filename)
             if item.filename == "modelDescription.xml":
-                data = data.replace(b"<CoSimulation", b"<ModelExchange").replace(b"</CoSimulation", b"</ModelExchange")
+                exchange = data.replace(b"<CoSimulation", b"<ModelExchange").replace(b"</CoSimulation",
+                                                                                      b"</ModelExchange")
+                data = data.replace(*edit) if edit else exchange
             target.writestr(item, data)
     shutil.copy(fmu.with_suffix(".mapping.yaml"), folder / "f16.mapping.yaml")
     return out

@@ -167,6 +167,9 @@ def describe(fmu: Path) -> FmuDescription:
     if md.coSimulation is None:
         kinds = "model exchange only" if md.modelExchange is not None else "no interface"
         raise ConfigError(f"{fmu}: {kinds}; pilotcore drives co-simulation FMUs (export it for co-simulation)")
+    if md.coSimulation.canBeInstantiatedOnlyOncePerProcess:
+        raise ConfigError(f"{fmu}: it can be instantiated only once per process; pilotcore flies a batch of instances "
+                          "and trims with one more (export it without that restriction)")
     variables = {v.name: v for v in md.modelVariables}
     starts = {v.name: float(v.start) for v in md.modelVariables
               if v.causality == "parameter" and v.type == "Real" and v.start is not None}
