@@ -304,3 +304,12 @@ def test_an_fmu_call_that_fails_mid_flight_ends_that_rollout_with_the_fmus_messa
     (run,) = fly_reference(diverging, _Held(), _level_reference(1.0), maneuver("split_s"), RolloutConfig(), ["x"])
     assert run.terminated_reason.startswith("fmu f16.fmu: fmi2DoStep at t=0.00 s failed"), run.terminated_reason
     assert "the state became non-finite" in run.terminated_reason and not run.completed
+
+
+@pytest.mark.unit
+def test_the_sim_bench_steps_an_fmu_through_its_interface(fmu: Path) -> None:
+    from pilotcore.bench.sim import bench_fmu_interface
+
+    rows = bench_fmu_interface(str(fmu), (1, 2), 0.01)
+    assert [r["n"] for r in rows] == [1, 2] and all(r["aircraft_steps_per_s"] > 0 for r in rows)
+    assert rows[0]["dt_s"] == 0.01
