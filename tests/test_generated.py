@@ -14,6 +14,7 @@ What writes what:
 | reports/airframes.md | the file | ``pilot airframes`` | ``reports/airframes.json`` |
 | reports/demos-compatibility/compatibility.md | the file | ``pilot demos validate --report`` | ``datasets/demos*`` |
 | reports/paper-profile/summary.md, .json | the file | ``pilot profile-report reports/paper-profile`` | ``seed-<n>/`` |
+| reports/fmu-profile/summary.md, .json | the file | ``pilot profile-report reports/fmu-profile`` | ``seed-<n>/`` |
 
 docs/cli.md is kept equal to the typer app by ``tests/test_cli_registry.py``. The ``results.md`` of a profile's run
 folder is that run's record (:data:`RECORDS`): the experiment's ``pilot report``, made by the code of the commit it
@@ -46,6 +47,7 @@ pytestmark = pytest.mark.data
 
 WHOLE = "the file"
 PROFILE = Path("reports/paper-profile")
+FMU_PROFILE = Path("reports/fmu-profile")
 
 
 class Generated(NamedTuple):
@@ -96,12 +98,12 @@ def _airframes(root: Path) -> str:
     return _written(lambda path: airframes.write(records, path, command), "airframes.md")
 
 
-def _profile_md(root: Path) -> str:
-    return profile.markdown(profile.read_runs(root / PROFILE), profile.title(root / PROFILE))
+def _profile_md(root: Path, folder: Path = PROFILE) -> str:
+    return profile.markdown(profile.read_runs(root / folder), profile.title(root / folder))
 
 
-def _profile_json(root: Path) -> str:
-    summary = profile.summary(profile.read_runs(root / PROFILE))
+def _profile_json(root: Path, folder: Path = PROFILE) -> str:
+    summary = profile.summary(profile.read_runs(root / folder))
     return _written(lambda path: write_json(summary, path), "summary.json")
 
 
@@ -129,12 +131,17 @@ GENERATED = (
     Generated("reports/paper-profile/summary.md", WHOLE, "pilot profile-report reports/paper-profile", _profile_md),
     Generated("reports/paper-profile/summary.json", WHOLE, "pilot profile-report reports/paper-profile",
               _profile_json),
+    Generated("reports/fmu-profile/summary.md", WHOLE, "pilot profile-report reports/fmu-profile",
+              lambda root: _profile_md(root, FMU_PROFILE)),
+    Generated("reports/fmu-profile/summary.json", WHOLE, "pilot profile-report reports/fmu-profile",
+              lambda root: _profile_json(root, FMU_PROFILE)),
 )
 
 RECORDS = {
     "reports/paper-profile/seed-0/results.md": "seed 0's experiment's tables, copied out by `pilot profile-run`",
     "reports/paper-profile/2026-12-16-three-epochs/results.md": "the tables of that run's experiment",
     "reports/t38-profile/results.md": "the tables of the t38 profile's experiment",
+    "reports/fmu-profile/seed-0/results.md": "seed 0's experiment's tables, copied out by `pilot profile-run`",
 }
 """Generated in a run's experiment and kept as that run's record, beside the metrics it was made from."""
 
@@ -188,6 +195,7 @@ def _copy(repo_root: Path, root: Path) -> Path:
         shutil.copy(repo_root / name, root / name)
     shutil.copytree(repo_root / "metrics", root / "metrics")
     shutil.copytree(repo_root / PROFILE, root / PROFILE)
+    shutil.copytree(repo_root / FMU_PROFILE, root / FMU_PROFILE)
     for folder in ("datasets/demos", "datasets/demos-t38"):
         shutil.copytree(repo_root / folder, root / folder)
     return root
