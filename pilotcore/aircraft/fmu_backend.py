@@ -37,7 +37,7 @@ import json
 import math
 import os
 import zipfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -46,15 +46,13 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from pilotcore.aircraft.jsbsim_backend import SURFACE_LIMITS_DEG
 from pilotcore.data.schema import N_OBSERVATION_COLUMNS, ObsIndex
 from pilotcore.errors import ConfigError, PilotcoreError, TrimError
 from pilotcore.settings import unknown_key_error
 from pilotcore.units import RAD_PER_DEG
 
 FloatArray = npt.NDArray[np.float64]
-
-SURFACE_LIMITS_DEG = (25.0, 21.5, 30.0)
-"""Degrees that a normalised command of 1 stands for in the control columns, as on every other backend."""
 
 COMMANDS = ("throttle", "elevator", "aileron", "rudder")
 """The mapping's ``inputs`` keys, in the order of a normalised command row."""
@@ -822,13 +820,3 @@ def _newton(instance: _Instance, z: FloatArray, vt_fps: float, h_ft: float, para
         else:
             break
     return z, size
-
-
-@contextlib.contextmanager
-def opened(params: FmuParams) -> Iterator[FmuAircraft]:
-    """An :class:`FmuAircraft` whose instances are freed on leaving."""
-    aircraft = FmuAircraft(params)
-    try:
-        yield aircraft
-    finally:
-        aircraft.close()

@@ -83,7 +83,6 @@ def run(project: ProjectParams, inputs: FmuInputs = FmuInputs()) -> FmuBuildResu
         fmu = build(Path(tmp) / "f16.fmu", inputs.source)
         found = equivalence.compare(FmuParams.from_mapping({"model": f"fmu:{fmu}"}, "stage fmu"),
                                     source_params(project), CHECK_POINTS)
-        found["fmu"] = "build/fmu/f16.fmu"
         return FmuBuildResult(fmu.read_bytes(), mapping_path(fmu).read_bytes(), found)
 
 
@@ -95,6 +94,6 @@ def write(project: ProjectParams, result: FmuBuildResult, outputs: FmuOutputs) -
         tmp.write_bytes(result.mapping)
     metrics = result.metrics()
     write_json(metrics, outputs.metrics)
-    with atomic_path(outputs.report) as tmp:
-        tmp.write_text(equivalence.markdown(result.equivalence, "pilot fmu build"))
+    with atomic_path(outputs.report) as tmp:  # named as written, not as built (in a scratch folder)
+        tmp.write_text(equivalence.markdown({**result.equivalence, "fmu": str(outputs.fmu)}, "pilot fmu build"))
     return metrics
