@@ -17,6 +17,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import yaml
 from conftest import BIN
@@ -235,6 +236,16 @@ def test_the_cli_trims_an_fmu_and_refuses_a_bad_one_in_one_line(fmu: Path, tmp_p
     assert printed["aircraft"] == f"fmu:{fmu}"
     assert printed["alpha_rad"] == pytest.approx(book.states[0, StateIndex.ALPHA_RAD], abs=1e-10)
     assert printed["elevator_deg"] == pytest.approx(book.controls[0, ControlIndex.ELEVATOR_DEG], abs=1e-8)
+    flown = tmp_path / "flown.parquet"
+    done = subprocess.run([str(BIN / "pilot"), "demos", "record", "--maneuver", "chandelle", "--vt-fps", "750",
+                           "--h-ft", "15000", "--aircraft", f"fmu:{fmu}", "--out", str(flown), "--json"],
+                          capture_output=True, text=True, cwd=repo_root, env=env, check=False)
+    assert done.returncode == 0 and json.loads(done.stdout)["completed"], done.stdout + done.stderr
+    meta = json.loads(pq.read_schema(flown).metadata[b"pilotcore"])
+    assert meta["aircraft"] == f"fmu:{fmu}" and meta["aircraft_params_hash"] == _params(fmu).content_hash()
+    checked = subprocess.run([str(BIN / "pilot"), "demos", "validate", str(flown)], capture_output=True, text=True,
+                             cwd=repo_root, env=env, check=False)
+    assert checked.returncode == 0, checked.stdout + checked.stderr
     out = tmp_path / "demo.parquet"
     bad = subprocess.run([str(BIN / "pilot"), "demos", "record", "--maneuver", "split_s", "--vt-fps", "750",
                           "--h-ft", "15000", "--aircraft", f"fmu:{tmp_path / 'none.fmu'}", "--out", str(out)],
