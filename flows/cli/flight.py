@@ -4,6 +4,7 @@ aircraft, and the transfer to other airframes."""
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -93,8 +94,9 @@ def eval_command(
                              [rollout_id(maneuver, v, h) for v, h in points])
     label = "ndi" if policy == "ndi" else Path(policy).name
     tag = f"-perturbed{seed}" if perturb else ""
-    path = recordings / (f"{label}-{aircraft}-{rollouts[0].rollout_id}{tag}.rrd" if len(points) == 1
-                         else f"{label}-{aircraft}-{maneuver}-grid{tag}.rrd")
+    plane_name = re.sub(r"[^\w.-]+", "-", aircraft.removesuffix(".fmu"))  # fmu:<path> names no folder
+    path = recordings / (f"{label}-{plane_name}-{rollouts[0].rollout_id}{tag}.rrd" if len(points) == 1
+                         else f"{label}-{plane_name}-{maneuver}-grid{tag}.rrd")
     write_recording(path, "eval", [(r.rollout_id, r.table, f"policy {policy} on {aircraft}") for r in rollouts])
     results = [eval_record(r, maneuver, aircraft, policy, str(path)) for r in rollouts]
     if as_json:
