@@ -142,6 +142,7 @@ RECORDS = {
     "reports/paper-profile/2026-12-16-three-epochs/results.md": "the tables of that run's experiment",
     "reports/t38-profile/results.md": "the tables of the t38 profile's experiment",
     "reports/fmu-profile/seed-0/results.md": "seed 0's experiment's tables, copied out by `pilot profile-run`",
+    "reports/fmu-profile/seed-1/results.md": "seed 1's experiment's tables, copied out by `pilot profile-run`",
 }
 """Generated in a run's experiment and kept as that run's record, beside the metrics it was made from."""
 
