@@ -132,23 +132,25 @@ def bench_jsbsim(model: str, min_seconds: float) -> dict[str, Any]:
     return {"model": model, "n": 1, "aircraft_steps_per_s": rate, "dt_s": fdm.get_delta_t()}
 
 
+def _interface_rate(aircraft: Any, n: int, min_seconds: float) -> float:
+    """Aircraft-steps/s of ``n`` instances of a backend through pilotcore's interface (``step`` then
+    ``observation``, one call each per step) from the paper's trim."""
+    aircraft.reset_to(np.full(n, PAPER_TRIM[0]), np.full(n, PAPER_TRIM[1]))
+    commands = aircraft.trim_commands
+
+    def run_steps(k: int) -> None:
+        for _ in range(k):
+            aircraft.step(commands)
+            aircraft.observation()
+
+    return _best_rate(run_steps, max(1, 500 // n), min_seconds) * n
+
+
 def bench_jsbsim_interface(model: str, batch_sizes: Sequence[int], min_seconds: float) -> list[dict[str, Any]]:
     """JSBSim through pilotcore's target interface (JSBSimAircraft.step, one call per step), per batch size."""
-
-    rows = []
-    for n in batch_sizes:
-        aircraft = JSBSimAircraft(TargetParams(model=model))
-        aircraft.reset_to(np.full(n, PAPER_TRIM[0]), np.full(n, PAPER_TRIM[1]))
-        commands = aircraft.trim_commands
-
-        def run_steps(k: int, aircraft: Any = aircraft, commands: np.ndarray = commands) -> None:
-            for _ in range(k):
-                aircraft.step(commands)
-                aircraft.observation()
-
-        rows.append({"model": model, "n": n,
-                     "aircraft_steps_per_s": _best_rate(run_steps, max(1, 500 // n), min_seconds) * n})
-    return rows
+    return [{"model": model, "n": n,
+             "aircraft_steps_per_s": _interface_rate(JSBSimAircraft(TargetParams(model=model)), n, min_seconds)}
+            for n in batch_sizes]
 
 
 def bench_fmu_interface(fmu: str, batch_sizes: Sequence[int], min_seconds: float) -> list[dict[str, Any]]:
@@ -156,16 +158,8 @@ def bench_fmu_interface(fmu: str, batch_sizes: Sequence[int], min_seconds: float
     rows = []
     for n in batch_sizes:
         aircraft = FmuAircraft(FmuParams.from_mapping({"model": f"fmu:{fmu}"}, "--fmu"))
-        aircraft.reset_to(np.full(n, PAPER_TRIM[0]), np.full(n, PAPER_TRIM[1]))
-        commands = aircraft.trim_commands
-
-        def run_steps(k: int, aircraft: Any = aircraft, commands: np.ndarray = commands) -> None:
-            for _ in range(k):
-                aircraft.step(commands)
-                aircraft.observation()
-
         rows.append({"fmu": fmu, "n": n, "dt_s": aircraft.dt_s,
-                     "aircraft_steps_per_s": _best_rate(run_steps, max(1, 500 // n), min_seconds) * n})
+                     "aircraft_steps_per_s": _interface_rate(aircraft, n, min_seconds)})
         aircraft.close()
     return rows
 
