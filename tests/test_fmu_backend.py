@@ -172,6 +172,10 @@ def test_bad_fmus_and_mappings_are_one_line_each(fmu: Path, tmp_path: Path) -> N
     exchange = _model_exchange_only(fmu, tmp_path / "me")
     with pytest.raises(ConfigError, match="model exchange only"):
         _params(exchange)
+    # a 2.0 description labelled 3.0: fmpy reads it as FMI 3.0 and finds no 3.0 variables
+    three = _model_exchange_only(fmu, tmp_path / "three", (b'fmiVersion="2.0"', b'fmiVersion="3.0"'))
+    with pytest.raises(ConfigError, match=r"three/f16.fmu: unreadable model description \('ScalarVariable'\)"):
+        _params(three)
     once = _model_exchange_only(fmu, tmp_path / "once", (b'canBeInstantiatedOnlyOncePerProcess="false"',
                                                       b'canBeInstantiatedOnlyOncePerProcess="true"'))
     with pytest.raises(ConfigError, match="instantiated only once per process"):
