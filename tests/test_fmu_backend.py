@@ -29,12 +29,14 @@ from pilotcore.aircraft.params import AircraftParams
 from pilotcore.aircraft.source import SourceAircraft
 from pilotcore.aircraft.state import ControlIndex, StateIndex
 from pilotcore.aircraft.trim import trim
-from pilotcore.data.schema import ObsIndex
+from pilotcore.bench.sim import bench_fmu_interface
+from pilotcore.data.schema import REFERENCE_TABLE_COLUMNS, ObsIndex, ReferenceIndex
 from pilotcore.errors import ConfigError, PilotcoreError, TrimError
 from pilotcore.evaluate import equivalence
 from pilotcore.evaluate.rollout import NDIPolicy, RolloutConfig, fly_reference
 from pilotcore.maneuvers import get as maneuver
 from pilotcore.stages.fmu import build
+from pilotcore.stages.project import target_params
 
 UPDATED = {"weight_lbf": 24588.5, "xcg_cbar": 0.37}
 """A changed design of the F-16 FMU: 20 % heavier, the CG 2 % of the chord aft."""
@@ -149,8 +151,6 @@ class _Held:
 
 
 def _level_reference(seconds: float) -> np.ndarray:
-    from pilotcore.data.schema import REFERENCE_TABLE_COLUMNS, ReferenceIndex
-
     t = np.arange(0.0, seconds, 0.01)
     table = np.zeros((len(t), len(REFERENCE_TABLE_COLUMNS)))
     table[:, ReferenceIndex.T_S] = t
@@ -260,8 +260,6 @@ def test_the_cli_trims_an_fmu_and_refuses_a_bad_one_in_one_line(fmu: Path, tmp_p
 
 @pytest.mark.unit
 def test_an_fmu_target_in_params_is_read_and_made_by_name(fmu: Path) -> None:
-    from pilotcore.stages.project import target_params
-
     params = target_params({"target": {"model": f"fmu:{fmu}", "fbw_override": False, "parameters": UPDATED}},
                            "target")
     assert isinstance(params, FmuParams) and dict(params.parameters) == UPDATED
@@ -323,8 +321,6 @@ def test_an_fmu_call_that_fails_mid_flight_ends_that_rollout_with_the_fmus_messa
 
 @pytest.mark.unit
 def test_the_sim_bench_steps_an_fmu_through_its_interface(fmu: Path) -> None:
-    from pilotcore.bench.sim import bench_fmu_interface
-
     rows = bench_fmu_interface(str(fmu), (1, 2), 0.01)
     assert [r["n"] for r in rows] == [1, 2] and all(r["aircraft_steps_per_s"] > 0 for r in rows)
     assert rows[0]["dt_s"] == 0.01
