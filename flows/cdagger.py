@@ -50,6 +50,8 @@ def run_maneuver(params: Path, maneuver: str, inputs: cdagger.CDaggerInputs) -> 
                     "perturbed %.0f %%", inputs.method, maneuver, h["iteration"], h["pqr_mse"],
                     100 * h["completion_rate"], 100 * h.get("off_grid_completion_rate", float("nan")),
                     100 * h.get("perturbed_completion_rate", float("nan")))
+    logger.info("%s %s: the iterations ended after iteration %d (%s); iteration %d handed on", inputs.method, maneuver,
+                result.history[-1]["iteration"], result.card["stopped"], result.final["iteration"])
     return result
 
 

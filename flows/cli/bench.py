@@ -206,14 +206,24 @@ def bench_cdagger_command(
                                             "rollout measurement (scaled to the whole maneuver).")] = 3.0,
     train_windows: Annotated[int, typer.Option("--train-windows", help="Windows of the timed training epoch "
                                                "(0: the profile's per-iteration count).")] = 0,
+    iterations_of: Annotated[Path | None, typer.Option("--iterations-of", help="A finished cdagger stage's models "
+                                                       "(models/cdagger): fly each of its iterations' gain search "
+                                                       "and evaluation again, before and after the cheaper search, "
+                                                       "with the policies that flew them.")] = None,
+    bc_models: Annotated[Path, typer.Option("--bc-models", help="With --iterations-of: the policies that flew "
+                                            "iteration 1.")] = Path("models/bc"),
     references: ReferencesOption = Path("data/references"),
     params: ParamsOption = Path("params.yaml"),
     as_json: JsonOption = False,
 ) -> None:
     """Where one C-DAgger iteration's time goes (gain search, evaluation, retraining) on one thread, with the
-    earlier paper budget (3 epochs on 8,000 windows) and the profile's; bfloat16 inference beside float32."""
+    earlier paper budget (3 epochs on 8,000 windows) and the profile's; bfloat16 inference beside float32. With
+    --iterations-of, a finished run's iterations before and after the cheaper search, checked identical."""
     if profile is not None and not profile.is_file():
         raise PilotcoreError(f"--profile: {profile}: no such profile file")
+    if iterations_of is not None:
+        _bench_iterations(load_params(params, profile), maneuver, references, bc_models, iterations_of, as_json)
+        return
     if flight_s <= 0.1:
         raise PilotcoreError(f"--flight-seconds: must be more than 0.1, got {flight_s:g}")
     if train_windows < 0:
@@ -243,3 +253,30 @@ def bench_cdagger_command(
                    f"(training {row['training_share']:.0%})")
     typer.echo(f"after / before: training {result['after_vs_before_training']:.2f}x, iteration "
                f"{result['after_vs_before_iteration']:.2f}x")
+
+
+def _bench_iterations(project: Any, maneuver: str, references: Path, bc_models: Path, models: Path,
+                      as_json: bool) -> None:
+    if not (models / maneuver).is_dir() or not any((models / maneuver).glob("iter_*/card.json")):
+        raise PilotcoreError(f"--iterations-of: {models / maneuver}: no finished iterations (run the cdagger stage)")
+    if not (bc_models / maneuver).is_dir():
+        raise PilotcoreError(f"--bc-models: {bc_models / maneuver}: no such model directory")
+    result = cdagger.bench_search(project, maneuvers.get(maneuver), references, bc_models, models)
+    if as_json:
+        print_json(result)
+        return
+    typer.echo(f"{maneuver}: {result['aircraft']['gain_search']} aircraft in the gain search, one thread; kernels: "
+               f"{result['kernels']['mode']} ({result['kernels']['cpu']})")
+    typer.echo("iteration | gain search before / after | feasible gains (given up) | evaluation before / after | "
+               "retraining | identical")
+    for row in result["iterations"]:
+        typer.echo(f"it{row['iteration']} | {row['gain_search_before_s']:.1f} s / {row['gain_search_after_s']:.1f} s | "
+                   f"{row['feasible']} ({row['given_up']}) | {row['evaluation_before_s']:.1f} s / "
+                   f"{row['evaluation_after_s']:.1f} s | {row['training_s']:.1f} s | "
+                   f"{'yes' if row['search_identical'] and row['evaluation_identical'] else 'NO'}")
+    total = result["total"]
+    typer.echo(f"all: gain search {total['gain_search_before_s']:.0f} s -> {total['gain_search_after_s']:.0f} s "
+               f"({result['gain_search_speedup']:.2f}x), evaluation {total['evaluation_before_s']:.0f} s -> "
+               f"{total['evaluation_after_s']:.0f} s ({result['evaluation_speedup']:.2f}x), iterations "
+               f"{result['iterations_before_s']:.0f} s -> {result['iterations_after_s']:.0f} s "
+               f"({result['iterations_speedup']:.2f}x); identical: {'yes' if result['identical'] else 'NO'}")

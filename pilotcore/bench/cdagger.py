@@ -16,19 +16,22 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from pilotcore import kernels
+from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.data.schema import ReferenceIndex
-from pilotcore.evaluate.coverage import off_grid_points
+from pilotcore.evaluate.coverage import fly_sets, off_grid_points
+from pilotcore.evaluate.rollout import WindowPolicyController
 from pilotcore.learn import cores
 from pilotcore.learn.bc import TorchPolicy, Windows, fit
-from pilotcore.learn.cdagger import Settings, fly_candidates
-from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, features_from_windows
-from pilotcore.maneuvers.reference import load_reference, reference_path
+from pilotcore.learn.cdagger import Settings, choose_gain, fly_candidates
+from pilotcore.learn.policy import N_FEATURES, CompositeLSTMPolicy, features_from_windows, load_model
+from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path
 
 BEFORE = {"epochs_per_iteration": 3, "max_train_windows": 8000}
 """The paper profile's earlier C-DAgger budget per iteration."""
@@ -116,3 +119,80 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     rows["after_vs_before_iteration"] = rows["after"]["iteration_s"] / rows["before"]["iteration_s"]
     rows["kernels"] = kernels.describe(1)
     return rows
+
+
+class WholeBatch:
+    """A policy without the ``rows`` method: every call runs the whole batch (the search before it gave up
+    candidates and skipped ended rows)."""
+
+    def __init__(self, policy: TorchPolicy) -> None:
+        self.policy, self.window_rows = policy, policy.window_rows
+
+    def __call__(self, observations: Any) -> Any:
+        return self.policy(observations)
+
+
+def _same_rollouts(a: list[Any], b: list[Any]) -> bool:
+    return all(np.array_equal(x.table, y.table) and x.terminated_reason == y.terminated_reason
+               for x, y in zip(a, b, strict=True))
+
+
+def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, models: Any) -> dict[str, Any]:
+    """Each iteration of a finished ``cdagger`` stage run again, as it flew, with the policy that flew it (the BC
+    policy for iteration 1, iteration k - 1's for k): the gain search and the evaluation over the whole maneuver,
+    once as before (every gain flown to the end, every row run through the policy at every period) and once as
+    the stage flies them now (infeasible gains given up, ended rows skipped), timed in this process on one
+    thread, with the check that the chosen gain's data, every feasible gain's rollouts and the evaluation are
+    identical. The retraining, unchanged, is the iteration card's own time."""
+    torch.set_num_threads(1)
+    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
+    reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver.id))
+    grid = list(project.sweep.grid.points())
+    points = [PAPER_TRIM, *[p for p in grid if p != PAPER_TRIM]]
+    gains = tuple(project.cdagger.gain_candidates)
+    folder = Path(models) / maneuver.id
+    done = sorted(int(p.name.split("_")[1]) for p in folder.glob("iter_*") if (p / "card.json").is_file())
+    rows = []
+    for k in done:
+        model, _ = load_model(Path(bc_models) / maneuver.id if k == 1 else folder / f"iter_{k - 1}")
+        _, card = load_model(folder / f"iter_{k}")
+        policy = TorchPolicy(model)
+        row: dict[str, Any] = {"iteration": k}
+        searches = {}
+        for name, flown, give_up in (("before", WholeBatch(policy), False), ("after", policy, True)):
+            start = time.perf_counter()
+            searches[name] = fly_candidates(settings, flown, reference, maneuver, points, gains,
+                                            give_up=give_up)["candidates"]
+            row[f"gain_search_{name}_s"] = time.perf_counter() - start
+        before, after = searches["before"], searches["after"]
+        best = choose_gain(gains, np.array([c["lambda_sum"] for c in before]),
+                           np.array([c["feasible"] for c in before]))
+        kept = int(np.argmin(gains))
+        row["gain"], row["feasible"] = gains[best], int(sum(c["feasible"] for c in before))
+        row["given_up"] = int(sum(c["given_up"] for c in after))
+        row["search_identical"] = bool(
+            [c["feasible"] for c in before] == [c["feasible"] for c in after]
+            and all(_same_rollouts(b["rollouts"], a["rollouts"])
+                    for i, (b, a) in enumerate(zip(before, after, strict=True)) if b["feasible"] or i == kept)
+            and all(np.array_equal(x, y) for x, y in zip(before[best]["tables"], after[best]["tables"], strict=True)))
+        sets = {}
+        for name, flown in (("before", WholeBatch(policy)), ("after", policy)):
+            start = time.perf_counter()
+            sets[name] = fly_sets(make_aircraft("source", settings.fleet),
+                                  WindowPolicyController(flown, settings.evaluate.sample_dt_s), reference, maneuver,
+                                  settings.evaluate, points, points[0])
+            row[f"evaluation_{name}_s"] = time.perf_counter() - start
+        row["evaluation_identical"] = all(_same_rollouts(sets["before"][s], sets["after"][s]) for s in sets["before"])
+        row["training_s"] = card["iteration"].get("training", {}).get("train_seconds", 0.0)
+        rows.append(row)
+    total = {part: sum(r[part] for r in rows) for part in
+             ("gain_search_before_s", "gain_search_after_s", "evaluation_before_s", "evaluation_after_s", "training_s")}
+    before_s = total["gain_search_before_s"] + total["evaluation_before_s"] + total["training_s"]
+    after_s = total["gain_search_after_s"] + total["evaluation_after_s"] + total["training_s"]
+    return {"maneuver": maneuver.id, "aircraft": {"gain_search": len(points) * len(gains)}, "iterations": rows,
+            "total": total, "iterations_before_s": before_s, "iterations_after_s": after_s,
+            "gain_search_speedup": total["gain_search_before_s"] / max(total["gain_search_after_s"], 1e-9),
+            "evaluation_speedup": total["evaluation_before_s"] / max(total["evaluation_after_s"], 1e-9),
+            "iterations_speedup": before_s / max(after_s, 1e-9),
+            "identical": all(r["search_identical"] and r["evaluation_identical"] for r in rows),
+            "kernels": kernels.describe(1)}

@@ -57,6 +57,10 @@ class RolloutConfig:
 
 
 class Controller(Protocol):
+    """What :func:`fly_reference` flies with. It may also have ``retire(ended)``, told after every step which rows'
+    flights are over (it need not compute their commands any more), and ``given_up()``, the rows whose flight it no
+    longer needs (they end there, with ``give_up_reason``)."""
+
     def reset(self, aircraft: Aircraft) -> None: ...
 
     def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
@@ -136,6 +140,9 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
     alive = np.ones(n, dtype=bool)
     held = aircraft.trim_commands
     fault = getattr(aircraft, "fault", lambda row: "")  # a black box whose call failed says why (an FMU's)
+    retire = getattr(controller, "retire", lambda ended: None)
+    given_up = getattr(controller, "given_up", lambda: np.zeros(n, dtype=bool))
+    give_up_reason = getattr(controller, "give_up_reason", "given up")
     for k in range(reference.shape[0]):
         omega_ref = np.repeat(reference[k : k + 1, REFERENCE_RATES], n, axis=0)
         omega_dot_ref = np.repeat(reference[k : k + 1, REFERENCE_RATE_DERIVATIVES], n, axis=0)
@@ -152,6 +159,13 @@ def fly_reference(aircraft: Aircraft, controller: Controller, reference: FloatAr
                 f"terminated: P/Q/R deviation {deviation[i]:.2f} rad/s > {config.pqr_deviation_limit_rps:g}")
             reasons[i] = f"{reason} at t={obs[i, ObsIndex.T_S]:.2f} s"
         alive &= ~ending
+        retire(~alive)
+        dropped = alive & given_up()
+        if dropped.any():
+            for i in np.flatnonzero(dropped).tolist():
+                reasons[i] = f"{give_up_reason} at t={obs[i, ObsIndex.T_S]:.2f} s"
+            alive &= ~dropped
+            retire(~alive)
         if k % every == 0:
             samples.append(np.hstack([obs, omega_ref, lam[:, None]]))
             counts += alive
@@ -207,20 +221,28 @@ class WindowPolicyController:
     """Any learned policy as a :class:`Controller`: it sees only the aircraft's 18-column outputs.
 
     The policy acts every ``period_s`` (the sample period of its training data) and the command is held in
-    between. History before the start is the trim observation repeated.
+    between. History before the start is the trim observation repeated. Rows whose flight has ended
+    (:meth:`retire`) are no longer run through a policy that can run a subset of its batch (a ``rows`` method
+    giving each row the bits the whole batch gives it); their command is held. Other policies run the whole batch.
     """
 
     def __init__(self, policy: WindowPolicy, period_s: float) -> None:
         self.policy, self.period_s = policy, period_s
         self.history = np.zeros((0, 0, N_OBSERVATION_COLUMNS))
         self.held = np.zeros((0, 4))
+        self.needed = np.ones(0, dtype=bool)
         self.step = 0
 
     def reset(self, aircraft: Aircraft) -> None:
         first = aircraft.observation()
         self.history = np.repeat(first[:, None, :], self.policy.window_rows, axis=1)
         self.held = aircraft.trim_commands
+        self.needed = np.ones(aircraft.n, dtype=bool)
         self.step = 0
+
+    def retire(self, ended: npt.NDArray[np.bool_]) -> None:
+        """``ended``: per row, its flight is over and its commands are no longer used."""
+        self.needed = ~ended
 
     def reset_rows(self, aircraft: Aircraft, rows: Any) -> None:
         """Start the given rows afresh (after the aircraft reset those instances), the others flying on; the
@@ -238,7 +260,14 @@ class WindowPolicyController:
             # as every row of the training data carries its own command.
             self.history[:, -1, ObsIndex.THROTTLE :] = obs[:, ObsIndex.THROTTLE :]
             self.history = np.concatenate([self.history[:, 1:], obs[:, None, :]], axis=1)
-            self.held = np.clip(self.policy(self.history), [0.0, -1.0, -1.0, -1.0], 1.0)
+            subset = getattr(self.policy, "rows", None)
+            if subset is None or self.needed.all():
+                self.held = np.clip(self.policy(self.history), [0.0, -1.0, -1.0, -1.0], 1.0)
+            elif self.needed.any():
+                rows = np.flatnonzero(self.needed)
+                held = self.held.copy()
+                held[rows] = np.clip(subset(self.history, rows), [0.0, -1.0, -1.0, -1.0], 1.0)
+                self.held = held
         self.step += 1
         return self.held, np.ones(aircraft.n)
 

@@ -277,4 +277,19 @@ class TorchPolicy:
             commands = self.model.commands(self.model.normalise(torch.as_tensor(feats, dtype=torch.float32)))
         return np.asarray(commands.numpy(), dtype=np.float64)
 
+    def rows(self, observations: FloatArray, rows: npt.NDArray[np.intp]) -> FloatArray:
+        """The commands of ``rows`` (sorted) of the batch, each bit for bit what the whole batch gives it
+        (:func:`~pilotcore.learn.cores.row_subset_layout`), for the cost of those rows only."""
+        layout = cores.row_subset_layout(len(observations), rows)
+        if layout is None:
+            return self(observations)[rows]
+        stack, size = layout
+        out = self(observations[stack])
+        blocked = len(observations) - len(observations) % 4
+        head = rows < blocked
+        picked = np.empty((len(rows), out.shape[1]))
+        picked[head] = out[: int(head.sum())]
+        picked[~head] = out[size + rows[~head] - blocked]
+        return picked
+
 

@@ -97,7 +97,13 @@ class CDaggerConfig:
     """``params.yaml: cdagger``."""
 
     iterations: int = 2
-    """Most iterations per maneuver; they end sooner once an iteration's e_pqr is below ``epsilon_pqr_rps``."""
+    """Most iterations per maneuver; they end sooner once an iteration's e_pqr is below ``epsilon_pqr_rps``, or by
+    the stop rule (``stop_completion``)."""
+    stop_completion: float = 0.0
+    """The stop rule: a maneuver's iterations end once the learner alone completes at least this share of the grid
+    trims and the iteration gained nothing on the best before it (no higher grid completion, no lower PQR-MSE at
+    the demo trim: the order :func:`~pilotcore.stages.cdagger.select_final` hands on by). 0: off, every maneuver
+    runs ``iterations``."""
     epsilon_pqr_rps: float = 0.01
     """Stopping threshold on e_pqr, the mean of (dP + dQ + dR) / 3 over the new samples, rad/s: below it the
     learner is not retrained and the iterations end."""
@@ -124,6 +130,8 @@ class CDaggerConfig:
     def validate(self, where: str) -> None:
         if not 0.0 < self.dagger_beta < 1.0:
             raise ConfigError(f"{where}.dagger_beta: must be in (0, 1), got {self.dagger_beta!r}")
+        if not 0.0 <= self.stop_completion <= 1.0:
+            raise ConfigError(f"{where}.stop_completion: must be in [0, 1] (0: off), got {self.stop_completion!r}")
 
 
 METHODS = ("cdagger", "dagger")
@@ -155,24 +163,49 @@ class MixedController:
     """``lambda pi* + (1 - lambda) pi_NDI`` for a batch whose rows may have different gains.
 
     ``expert_probability`` None: lambda from the confidence rule (C-DAgger); a number beta: lambda = 0 with
-    probability beta at each step, drawn from ``seed`` (plain DAgger)."""
+    probability beta at each step, drawn from ``seed`` (plain DAgger).
+
+    The rows of one gain are one candidate. A candidate is infeasible from the moment one of its rows leaves
+    X_stable or its flight ends early, and then nothing it flies can be chosen: :meth:`given_up` names its rows,
+    and the rollout ends them there. The most cautious gain's rows always fly to the end, since its rollouts are
+    the iteration's data when no candidate is feasible (:func:`choose_gain`)."""
+
+    give_up_reason = "given up: its gain left X_stable or ended early on some trim"
 
     def __init__(self, learner: Any, ndi_config: Any, gains: FloatArray, config: CDaggerConfig,
-                 period_s: float, expert_probability: float | None = None, seed: int = 0) -> None:
+                 period_s: float, expert_probability: float | None = None, seed: int = 0,
+                 give_up: bool = True) -> None:
         self.learner = WindowPolicyController(learner, period_s)
+        self.give_up = give_up
         self.expert = NDIPolicy(ndi_config)
         self.gains, self.config = gains, config
+        self.candidate = np.unique(gains, return_inverse=True)[1].reshape(-1)
+        self.kept = self.candidate[int(np.argmin(gains))] if len(gains) else 0
         self.expert_probability, self.seed = expert_probability, seed
         self.rng = np.random.default_rng(seed)
         self.label_log: list[FloatArray] = []
         self.violated = np.zeros(0, dtype=bool)
+        self.ended = np.zeros(0, dtype=bool)
 
     def reset(self, aircraft: Aircraft) -> None:
         self.learner.reset(aircraft)
         self.expert.reset(aircraft)
         self.violated = np.zeros(aircraft.n, dtype=bool)
+        self.ended = np.zeros(aircraft.n, dtype=bool)
         self.rng = np.random.default_rng(self.seed)
         self.label_log = []
+
+    def retire(self, ended: npt.NDArray[np.bool_]) -> None:
+        self.ended = ended.copy()
+        self.learner.retire(ended)
+
+    def given_up(self) -> npt.NDArray[np.bool_]:
+        """The rows of every infeasible candidate but the most cautious gain's (none without ``give_up``)."""
+        if not self.give_up:
+            return np.zeros(len(self.candidate), dtype=bool)
+        infeasible = np.zeros(int(self.candidate.max()) + 1 if len(self.candidate) else 0, dtype=bool)
+        np.logical_or.at(infeasible, self.candidate, self.violated | self.ended)
+        return np.asarray(infeasible[self.candidate] & (self.candidate != self.kept))
 
     def __call__(self, aircraft: Aircraft, omega_ref: FloatArray, omega_dot_ref: FloatArray,
                  throttle_ref: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
@@ -187,6 +220,28 @@ class MixedController:
         self.violated |= self.config.stable.violated(obs)
         self.label_log.append(expert.copy())
         return lam[:, None] * learner + (1.0 - lam[:, None]) * expert, lam
+
+
+def merit(record: dict[str, Any]) -> tuple[float, float]:
+    """What makes one iteration better than another: grid completion first, then the lower PQR-MSE at the demo
+    trim."""
+    return record["completion_rate"], -record["pqr_mse"]
+
+
+def stop_reason(history: list[dict[str, Any]], config: CDaggerConfig) -> str:
+    """Why a maneuver's iterations end after the last record of ``history`` (the BC policy's first), or ''."""
+    last = history[-1]
+    if last.get("converged"):
+        return f"e_pqr {last['e_pqr_rps']:.3g} rad/s below epsilon_pqr_rps {config.epsilon_pqr_rps:g}"
+    earlier = history[1:-1]
+    if config.stop_completion > 0.0 and earlier and last["completion_rate"] >= config.stop_completion:
+        best = max(earlier, key=merit)
+        if merit(last) <= merit(best):
+            return (f"stop rule: grid completion {last['completion_rate']:.0%} >= {config.stop_completion:.0%} and "
+                    f"no gain on iteration {best['iteration']}")
+    if last["iteration"] >= config.iterations:
+        return f"cap: {config.iterations} iterations"
+    return ""
 
 
 def e_pqr(tables: list[FloatArray]) -> float:
@@ -221,9 +276,13 @@ def choose_gain(candidates: tuple[float, ...], lam_sums: FloatArray, feasible: n
 
 def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]], gains: tuple[float, ...],
-                   expert_probability: float | None = None, seed: int = 0) -> dict[str, Any]:
+                   expert_probability: float | None = None, seed: int = 0, give_up: bool = True) -> dict[str, Any]:
     """Every gain from every trim in one batch; per gain: Lambda, feasibility, rollouts and labelled tables.
-    With ``expert_probability`` (plain DAgger) the gains are ignored but for the batch layout: pass one."""
+    With ``expert_probability`` (plain DAgger) the gains are ignored but for the batch layout: pass one.
+
+    An infeasible gain's rollouts end where it became infeasible (``give_up``; :class:`MixedController`), so its
+    Lambda counts only what it flew until then; every feasible gain and the most cautious one fly as they would
+    alone, bit for bit, and so the choice and the data are those of a search that flies every gain to the end."""
 
     config: CDaggerConfig = settings.cdagger
     n = len(points)
@@ -231,7 +290,7 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
     aircraft = make_aircraft("source", settings.fleet)
     aircraft.reset_to([p[0] for p in points] * len(gains), [p[1] for p in points] * len(gains))
     mixed = MixedController(learner, settings.ndi, per_row_gain, config, settings.evaluate.sample_dt_s,
-                            expert_probability, seed)
+                            expert_probability, seed, give_up)
     ids = [f"{maneuver.id}-vt{p[0]:g}-h{p[1]:g}-cg{g:g}" for g in gains for p in points]
     rollouts = fly_reference(aircraft, mixed, reference, maneuver, settings.evaluate, ids)
     every = max(1, round(settings.evaluate.sample_dt_s / aircraft.dt_s))
@@ -240,7 +299,8 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
         chunk = rollouts[c * n : (c + 1) * n]
         lam = float(sum(r.table[:, RolloutIndex.LAMBDA].sum() for r in chunk))
         ok = not mixed.violated[c * n : (c + 1) * n].any() and not any(r.terminated_reason for r in chunk)
-        result.append({"gain": gain, "lambda_sum": lam, "feasible": ok, "rollouts": chunk,
+        given_up = any(r.terminated_reason.startswith(MixedController.give_up_reason) for r in chunk)
+        result.append({"gain": gain, "lambda_sum": lam, "feasible": ok, "given_up": given_up, "rollouts": chunk,
                        "tables": labelled_tables(chunk, mixed.label_log, every, c * n)})
     return {"candidates": result}
 
@@ -298,7 +358,8 @@ def run_iteration(settings: Settings, maneuver: Any, model: Any, reference: Floa
         "lambda_fraction": chosen["lambda_sum"] / max(1, sum(len(t) for t in new.values())),
         "e_pqr_rps": error, "new_samples": int(sum(len(t) for t in new.values())),
         "aggregate_samples": int(sum(len(t) for t in data.values())),
-        "search": [{"gain": c["gain"], "lambda_sum": c["lambda_sum"], "feasible": c["feasible"]} for c in candidates],
+        "search": [{"gain": c["gain"], "lambda_sum": c["lambda_sum"], "feasible": c["feasible"],
+                    "given_up": c["given_up"]} for c in candidates],
         "converged": error < config.epsilon_pqr_rps,
     }
     if method == "dagger":

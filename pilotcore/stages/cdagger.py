@@ -8,6 +8,7 @@ and ``recordings``): that is what a killed stage resumes from, as other stages r
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -37,7 +38,9 @@ from pilotcore.learn.cdagger import (
     Settings,
     evaluate_alone,
     expert_outside_stable,
+    merit,
     run_iteration,
+    stop_reason,
 )
 from pilotcore.learn.policy import CompositeLSTMPolicy, load_model, save_model
 from pilotcore.maneuvers.reference import PAPER_TRIM, load_reference, reference_path
@@ -253,18 +256,20 @@ def run_maneuver(project: ProjectParams, maneuver_id: str, inputs: CDaggerInputs
     state = Iterations(project, maneuver_id, inputs.bc_models / maneuver_id, inputs.lake, inputs.references,
                        inputs.data, inputs.models, inputs.method, inputs.recordings)
     history = [state.bc_record()]
-    for k in range(1, (iterations or project.cdagger.iterations) + 1):
+    config = project.cdagger if iterations is None else dataclasses.replace(project.cdagger, iterations=iterations)
+    stopped = ""
+    for k in range(1, config.iterations + 1):
         key = state.key(k)
         record = run_step(state, k, key)
         if state.last != k:  # a cached task: the state after iteration k is in its files (or runs again)
             record = state.step(k, key)
         history.append(record)
-        if record.get("converged"):
+        if stopped := stop_reason(history, config):
             break
     final = select_final(history)
     model, card = load_model(inputs.models / maneuver_id / f"iter_{final['iteration']}")
     card = {**card, "history_len": len(history), "selected_iteration": final["iteration"],
-            "selection": "best grid completion, then lowest PQR-MSE at 750/15,000"}
+            "selection": "best grid completion, then lowest PQR-MSE at 750/15,000", "stopped": stopped}
     return CDaggerManeuver(history, final, model, card)
 
 
@@ -289,7 +294,7 @@ def select_final(history: list[dict[str, Any]]) -> dict[str, Any]:
     """The iteration handed on (to transfer learning): the best completion over the training grid, then the
     lowest PQR-MSE at 750/15,000. Only training trims decide; the held-out trims stay unseen. Algorithm 1's
     stopping rule (e_pqr < epsilon) still decides when the iterations end."""
-    return max(history[1:] or history, key=lambda h: (h["completion_rate"], -h["pqr_mse"]))
+    return max(history[1:] or history, key=merit)
 
 
 def write_reports(results: dict[str, CDaggerManeuver], method: str, reports: Path) -> None:
