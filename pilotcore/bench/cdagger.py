@@ -121,6 +121,17 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     return rows
 
 
+def _epoch_seconds_per_window(project: Any, arch: Any) -> float:
+    """One training epoch of ``cdagger.max_train_windows`` random windows (and its validation pass), per window."""
+    windows = project.cdagger.max_train_windows or 6000
+    rng = np.random.default_rng(0)
+    train = Windows(rng.random((windows, arch.window, N_FEATURES)), rng.random((windows, 4)), [])
+    validation = Windows(train.inputs[: windows // 3], train.targets[: windows // 3], [])
+    model = CompositeLSTMPolicy(arch, np.zeros(N_FEATURES), np.ones(N_FEATURES))
+    config = dataclasses.replace(project.bc, epochs=1, threads=1, learning_rate=project.cdagger.learning_rate)
+    return float(fit(model, train, validation, config, label="bench cdagger")["train_seconds"]) / windows
+
+
 class WholeBatch:
     """A policy without the ``rows`` method: every call runs the whole batch (the search before it gave up
     candidates and skipped ended rows)."""
@@ -143,7 +154,8 @@ def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, m
     once as before (every gain flown to the end, every row run through the policy at every period) and once as
     the stage flies them now (infeasible gains given up, ended rows skipped), timed in this process on one
     thread, with the check that the chosen gain's data, every feasible gain's rollouts and the evaluation are
-    identical. The retraining, unchanged, is the iteration card's own time."""
+    identical. The retraining, unchanged, is one epoch of the profile's window count timed here, times the epochs
+    each iteration ran (its card)."""
     torch.set_num_threads(1)
     settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
     reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver.id))
@@ -152,6 +164,7 @@ def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, m
     gains = tuple(project.cdagger.gain_candidates)
     folder = Path(models) / maneuver.id
     done = sorted(int(p.name.split("_")[1]) for p in folder.glob("iter_*") if (p / "card.json").is_file())
+    per_window_s = _epoch_seconds_per_window(project, load_model(folder / f"iter_{done[0]}")[0].arch)
     rows = []
     for k in done:
         model, _ = load_model(Path(bc_models) / maneuver.id if k == 1 else folder / f"iter_{k - 1}")
@@ -183,7 +196,9 @@ def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, m
                                   settings.evaluate, points, points[0])
             row[f"evaluation_{name}_s"] = time.perf_counter() - start
         row["evaluation_identical"] = all(_same_rollouts(sets["before"][s], sets["after"][s]) for s in sets["before"])
-        row["training_s"] = card["iteration"].get("training", {}).get("train_seconds", 0.0)
+        record = card["iteration"]
+        epochs = record.get("training", {}).get("epochs_run", 0)
+        row["training_s"] = per_window_s * record.get("train_windows_used", project.cdagger.max_train_windows) * epochs
         rows.append(row)
     total = {part: sum(r[part] for r in rows) for part in
              ("gain_search_before_s", "gain_search_after_s", "evaluation_before_s", "evaluation_after_s", "training_s")}
