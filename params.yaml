@@ -149,7 +149,11 @@ bc:
 
 cdagger:
   # Confidence-DAgger (Algorithm 1). lambda = 1 when every axis tracks within c_g * max(|ref|, rate_floor_rps).
+  # The most iterations per maneuver. stop_completion > 0: a maneuver stops sooner, once the learner alone completes
+  # that share of the grid and an iteration gains nothing on the best before it (docs/pipeline.md). 0 here: the
+  # Split-S needs all 8, and the Chandelle's stop at 6 would save no wall time beside it.
   iterations: 8
+  stop_completion: 0.0
   epsilon_pqr_rps: 0.001
   gain_candidates: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]
   rate_floor_rps: 0.05

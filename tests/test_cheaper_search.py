@@ -153,7 +153,8 @@ def test_the_stop_rule() -> None:
 @pytest.mark.unit
 def test_a_stop_completion_outside_0_1_is_refused(repo_root: Path, tmp_path: Path) -> None:
     text = (repo_root / "params.yaml").read_text()
-    text = text.replace("  iterations: 8\n", "  iterations: 8\n  stop_completion: 90\n")
+    assert "  stop_completion: 0.0\n" in text
+    text = text.replace("  stop_completion: 0.0\n", "  stop_completion: 90\n")
     (tmp_path / "params.yaml").write_text(text)
     with pytest.raises(ConfigError, match=r"cdagger.stop_completion: must be in \[0, 1\]"):
         load_params(tmp_path / "params.yaml")
