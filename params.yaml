@@ -245,10 +245,11 @@ adapt:
   # whole: the environments restart together only at multiples of the reference's length.
   restart: whole
   timesteps: 40000
-  # A maneuver's own budget (0: timesteps): at 40,000 steps the Chandelle's TL + TD3 completed >= 90 % of the test
-  # starts in 3 of 5 seeds, at 80,000 in 4 of 5 (docs/adaptation.md).
+  # A maneuver's own budget (0: timesteps): at 40,000 steps TL + TD3 completed >= 90 % of the test starts in 3 of 5
+  # Chandelle seeds (4 of 5 at 80,000) and in 4 of 5 Split-S seeds at 1.74x TL's nominal PQR-MSE (median), at
+  # 80,000 in 5 of 5 at 1.18x (docs/adaptation.md).
   maneuver_timesteps:
-    split_s: 0
+    split_s: 80000
     chandelle: 80000
   # 8 aircraft side by side in one process, a quarter of a gradient step per environment step.
   n_envs: 8
