@@ -125,6 +125,7 @@ stages:
       - flows/sweep.py
       - pilotcore/__init__.py
       - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/airframes.py
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/interface.py
@@ -159,6 +160,7 @@ stages:
       - pilotcore/units.py
     params:
       - aircraft.source
+      - airframes
       - sim.dt_s
       - sweep
       - ndi
@@ -251,6 +253,7 @@ stages:
       - flows/cdagger.py
       - pilotcore/__init__.py
       - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/airframes.py
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
@@ -295,6 +298,7 @@ stages:
       - pilotcore/stages/project.py
       - pilotcore/units.py
     params:
+      - airframes
       - cdagger
       - bc
       - ndi
@@ -327,6 +331,7 @@ stages:
       - flows/cdagger.py
       - pilotcore/__init__.py
       - pilotcore/aircraft/__init__.py
+      - pilotcore/aircraft/airframes.py
       - pilotcore/aircraft/envelope.py
       - pilotcore/aircraft/f16.py
       - pilotcore/aircraft/factory.py
@@ -371,6 +376,7 @@ stages:
       - pilotcore/stages/project.py
       - pilotcore/units.py
     params:
+      - airframes
       - cdagger
       - bc
       - ndi

@@ -48,6 +48,22 @@ aircraft:
     aileron_authority: 0.45
     actuator_lag_s: 0.06
 
+# Source airframe randomisation (docs/airframes.md): with `randomise`, each aircraft row of the sweep and of the
+# C-DAgger / DAgger data-collection rollouts flies the source F-16 with its parameters scaled by factors drawn
+# uniformly from these ranges, per trim (and per iteration); the NDI expert knows the drawn airframe, the learner
+# sees only its usual inputs. The learner's own evaluation flies the source itself. Off: every row flies
+# `aircraft.source`, bit for bit as without this section.
+airframes:
+  randomise: false
+  seed: 0
+  elevator_effectiveness: [0.5, 2.0]
+  aileron_effectiveness: [0.5, 2.0]
+  rudder_effectiveness: [0.5, 2.0]
+  actuator_bandwidth: [0.5, 1.5]
+  mass: [0.85, 1.2]
+  inertia: [0.7, 1.4]
+  xcg_shift_cbar: [-0.05, 0.05]
+
 sim:
   dt_s: 0.01
 

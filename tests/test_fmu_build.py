@@ -33,7 +33,7 @@ from fmpy.fmi2 import (
 from pilotcore.aircraft import fmu_build
 from pilotcore.aircraft import tables as tb
 from pilotcore.aircraft.fmu_build import SOURCE_DIR, build_f16_fmu
-from pilotcore.aircraft.params import AircraftParams, ParamIndex
+from pilotcore.aircraft.params import N_DESIGN_PARAMS, AircraftParams, ParamIndex
 from pilotcore.aircraft.source import SourceAircraft, normalise_controls, physical_controls
 from pilotcore.aircraft.state import StateIndex
 from pilotcore.aircraft.trim import TrimResult, trim
@@ -58,7 +58,7 @@ OUTPUTS = ("vt_fps", "alpha_deg", "beta_deg", "phi_deg", "theta_deg", "psi_deg",
 INPUTS = ("throttle", "elevator_cmd_deg", "aileron_cmd_deg", "rudder_cmd_deg")
 INITIAL_STATE = ("init_vt_fps", "init_h_ft", "init_alpha_deg", "init_beta_deg", "init_phi_deg", "init_theta_deg",
                  "init_psi_deg", "init_p_dps", "init_q_dps", "init_r_dps", "init_pn_ft", "init_pe_ft")
-DESIGN = tuple(p.name.lower() for p in ParamIndex)
+DESIGN = tuple(p.name.lower() for p in ParamIndex if p < N_DESIGN_PARAMS)
 _ANGLES = (StateIndex.ALPHA_RAD, StateIndex.BETA_RAD, StateIndex.PHI_RAD, StateIndex.THETA_RAD, StateIndex.PSI_RAD,
            StateIndex.P_RPS, StateIndex.Q_RPS, StateIndex.R_RPS)
 _LIMITS = (ParamIndex.ELEVATOR_LIMIT_DEG, ParamIndex.AILERON_LIMIT_DEG, ParamIndex.RUDDER_LIMIT_DEG)
@@ -152,7 +152,7 @@ def start_values(state: FloatArray, controls: FloatArray) -> dict[str, float]:
 
 
 def design_values(params: FloatArray) -> dict[str, float]:
-    return {name: float(params[index]) for name, index in zip(DESIGN, ParamIndex, strict=True)}
+    return {name: float(params[index]) for name, index in zip(DESIGN, list(ParamIndex)[:N_DESIGN_PARAMS], strict=True)}
 
 
 def python_outputs(source: SourceAircraft) -> FloatArray:
@@ -373,7 +373,7 @@ def test_design_parameters_reach_the_model(open_fmus: list[Fmu], unzipped: tuple
     commands[:, 2:] = doublet(source.trim_commands, 2, 0.3)[:, 2:]
     ours, theirs = fly_both(fmu, source, commands, 0.01)
     assert np.max(np.abs(ours - theirs)) <= TOLERANCE
-    assert fmu.get(DESIGN).tolist() == trims.params[0].tolist()
+    assert fmu.get(DESIGN).tolist() == trims.params[0, :N_DESIGN_PARAMS].tolist()
 
 
 def test_psi_is_not_wrapped(open_fmus: list[Fmu], unzipped: tuple[Any, str], cruise: TrimResult) -> None:

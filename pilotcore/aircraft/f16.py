@@ -5,7 +5,7 @@ speed: numba kernels, one aircraft per loop iteration, parallel over the batch f
 and cached on disk (``cache=True``) so a second process starts in well under a second.
 
 Arrays: ``x`` is ``(N, 16)`` in :class:`StateIndex` order, ``u`` is ``(N, 4)`` in :class:`ControlIndex`
-order (throttle 0-1, surface *commands* in degrees), ``p`` is ``(N, 20)`` in :class:`ParamIndex` order, so
+order (throttle 0-1, surface *commands* in degrees), ``p`` is ``(N, 23)`` in :class:`ParamIndex` order, so
 every aircraft of a batch may carry its own design parameters (a CG or weight sweep is one batch).
 All float64. Interpolation indexes with ``floor`` instead of the book's ``INT``/``SIGN`` pair: the same
 piecewise-linear function (with the same linear extrapolation beyond the tables), different rounding only
@@ -130,7 +130,11 @@ def derivatives_row(x: FloatArray, u: FloatArray, p: FloatArray, xd: FloatArray)
     phi, theta, psi = x[_PHI], x[_TH], x[_PSI]
     pr, qr_, rr = x[_P], x[_Q], x[_R]
     alt, pow_pct = x[_H], x[_POW]
-    el, ail, rdr = x[_EL], x[_AI], x[_RU]
+    # The aerodynamics see each actuator's position times its effectiveness (1 in every design: exactly the
+    # position; other values come from an airframe draw, :mod:`pilotcore.aircraft.airframes`).
+    el = x[_EL] * p[ParamIndex.ELEVATOR_EFFECTIVENESS]
+    ail = x[_AI] * p[ParamIndex.AILERON_EFFECTIVENESS]
+    rdr = x[_RU] * p[ParamIndex.RUDDER_EFFECTIVENESS]
     thtl = min(max(u[_UT], 0.0), 1.0)
     alpha, beta = alpha_rad * _RTOD, beta_rad * _RTOD
 
@@ -234,13 +238,13 @@ def derivatives_row(x: FloatArray, u: FloatArray, p: FloatArray, xd: FloatArray)
     # Actuators.
     bw = p[ParamIndex.ACTUATOR_BANDWIDTH_RPS]
     xd[_EL] = _actuator_rate(
-        el, u[_UE], p[ParamIndex.ELEVATOR_LIMIT_DEG], p[ParamIndex.ELEVATOR_RATE_LIMIT_DPS], bw
+        x[_EL], u[_UE], p[ParamIndex.ELEVATOR_LIMIT_DEG], p[ParamIndex.ELEVATOR_RATE_LIMIT_DPS], bw
     )
     xd[_AI] = _actuator_rate(
-        ail, u[_UA], p[ParamIndex.AILERON_LIMIT_DEG], p[ParamIndex.AILERON_RATE_LIMIT_DPS], bw
+        x[_AI], u[_UA], p[ParamIndex.AILERON_LIMIT_DEG], p[ParamIndex.AILERON_RATE_LIMIT_DPS], bw
     )
     xd[_RU] = _actuator_rate(
-        rdr, u[_UR], p[ParamIndex.RUDDER_LIMIT_DEG], p[ParamIndex.RUDDER_RATE_LIMIT_DPS], bw
+        x[_RU], u[_UR], p[ParamIndex.RUDDER_LIMIT_DEG], p[ParamIndex.RUDDER_RATE_LIMIT_DPS], bw
     )
     return float(-az / gd)
 
@@ -257,7 +261,8 @@ def load_factor_row(x: FloatArray, p: FloatArray) -> float:
     tfac = 1.0 - 0.703e-5 * alt
     qbar = 0.5 * 2.377e-3 * math.exp(4.14 * math.log(tfac)) * vt * vt
     k, fa = _cell(0.2 * alpha + 2.0, 0, 10)
-    czt = _lerp_alpha(_CZ, k, fa) * (1.0 - (beta / _CZ_BOOK_DEG_PER_RAD) ** 2) - 0.19 * (x[_EL] / 25.0)
+    el = x[_EL] * p[ParamIndex.ELEVATOR_EFFECTIVENESS]
+    czt = _lerp_alpha(_CZ, k, fa) * (1.0 - (beta / _CZ_BOOK_DEG_PER_RAD) ** 2) - 0.19 * (el / 25.0)
     czt += p[ParamIndex.CBAR_FT] * x[_Q] * (0.5 / vt) * _lerp_alpha(_DAMP[3], k, fa)
     return float(-qbar * p[ParamIndex.WING_AREA_FT2] * czt / p[ParamIndex.WEIGHT_LBF])
 

@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from pilotcore import units
 from pilotcore.aircraft import tables
-from pilotcore.aircraft.params import AircraftParams, ParamIndex
+from pilotcore.aircraft.params import N_DESIGN_PARAMS, AircraftParams, ParamIndex
 from pilotcore.data.io import atomic_path
 from pilotcore.errors import PilotcoreError
 
@@ -114,7 +114,7 @@ def check_parameter_starts(variables: list[Variable], model_description: Path) -
     """Every design parameter must start at the default of :class:`AircraftParams` (the same F-16 by default)."""
     defaults = AircraftParams()
     starts = {v.name: v.start for v in variables}
-    for index in ParamIndex:
+    for index in list(ParamIndex)[:N_DESIGN_PARAMS]:
         name = index.name.lower()
         expected = float(getattr(defaults, name))
         if name not in starts:

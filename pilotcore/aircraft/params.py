@@ -47,9 +47,17 @@ class ParamIndex(IntEnum):
     ELEVATOR_RATE_LIMIT_DPS = 17
     AILERON_RATE_LIMIT_DPS = 18
     RUDDER_RATE_LIMIT_DPS = 19
+    ELEVATOR_EFFECTIVENESS = 20
+    AILERON_EFFECTIVENESS = 21
+    RUDDER_EFFECTIVENESS = 22
 
 
 N_PARAMS = len(ParamIndex)
+N_DESIGN_PARAMS = int(ParamIndex.ELEVATOR_EFFECTIVENESS)
+"""The entries of :class:`ParamIndex` that are fields of :class:`AircraftParams`; after them come the per-row
+control effectiveness scales, 1 in every design and drawn per aircraft row by
+:mod:`pilotcore.aircraft.airframes` (each scales what its surface's deflection does to the aerodynamics)."""
+ROW_SCALES = (ParamIndex.ELEVATOR_EFFECTIVENESS, ParamIndex.AILERON_EFFECTIVENESS, ParamIndex.RUDDER_EFFECTIVENESS)
 
 
 @dataclass(frozen=True)
@@ -103,7 +111,8 @@ class AircraftParams:
     :meth:`as_vector` returns)."""
 
     def __post_init__(self) -> None:
-        vector = np.array([getattr(self, p.name.lower()) for p in ParamIndex], dtype=np.float64)
+        vector = np.array([getattr(self, p.name.lower()) for p in ParamIndex if p < N_DESIGN_PARAMS]
+                          + [1.0] * len(ROW_SCALES), dtype=np.float64)
         vector.setflags(write=False)
         object.__setattr__(self, "_vector", vector)
 

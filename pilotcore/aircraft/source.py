@@ -85,9 +85,10 @@ class SourceAircraft:
         self.reset_states(trims.states, normalise_controls(trims.controls, trims.params), trims.params)
         return self.observation()
 
-    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike) -> FloatArray:
-        """Trim wings level at each (vt, h) and start there; raises TrimError for an untrimmable point."""
-        return self.reset(trim(self.params, vt_fps, h_ft))
+    def reset_to(self, vt_fps: npt.ArrayLike, h_ft: npt.ArrayLike, params: FloatArray | None = None) -> FloatArray:
+        """Trim wings level at each (vt, h) and start there, each row on its own parameter row of ``params``
+        when given (None: ``self.params`` for all); raises TrimError for an untrimmable point."""
+        return self.reset(trim(self.params, vt_fps, h_ft, matrix=params))
 
     @property
     def trim_commands(self) -> FloatArray:

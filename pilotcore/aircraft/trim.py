@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pilotcore.aircraft import f16, tables
-from pilotcore.aircraft.params import AircraftParams, ParamIndex
+from pilotcore.aircraft.params import N_PARAMS, AircraftParams, ParamIndex
 from pilotcore.aircraft.state import N_CONTROLS, N_STATES, ControlIndex, StateIndex
 from pilotcore.errors import ConfigError, TrimError
 from pilotcore.units import DEG_PER_RAD, RAD_PER_DEG
@@ -59,7 +59,7 @@ class TrimResult:
     reasons: tuple[str, ...]
     """Empty string where converged, otherwise why the point cannot be trimmed."""
     params: FloatArray
-    """The (N, 20) parameter matrix the trims were computed with (its CG is the requested one)."""
+    """The (N, N_PARAMS) parameter matrix the trims were computed with (its CG is the requested one)."""
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
@@ -288,6 +288,7 @@ def trim(
     vt_fps: npt.ArrayLike,
     h_ft: npt.ArrayLike,
     *,
+    matrix: FloatArray | None = None,
     xcg_cbar: npt.ArrayLike | None = None,
     turn_rate_rps: npt.ArrayLike = 0.0,
     pull_up_rate_rps: npt.ArrayLike = 0.0,
@@ -296,6 +297,8 @@ def trim(
     """Trim N points of the source aircraft at once.
 
     :param params: design parameters; ``xcg_cbar`` (scalar or per point) overrides its CG.
+    :param matrix: each point's own parameter row (N, N_PARAMS) instead of ``params`` (a drawn airframe,
+        :mod:`pilotcore.aircraft.airframes`).
     :param vt_fps: true airspeed, scalar or N values; ``h_ft`` likewise.
     :param turn_rate_rps: heading rate of a coordinated turn (0: wings level).
     :param pull_up_rate_rps: pitch rate of a wings-level pull-up (used when the turn rate is 0).
@@ -315,7 +318,12 @@ def trim(
         raise ConfigError("vt_fps: every airspeed must be a finite number > 0")
     if not np.all(np.isfinite(cond.h)):
         raise ConfigError("h_ft: every altitude must be finite")
-    p = f16.params_matrix(params.as_vector(), n)
+    if matrix is None:
+        p = f16.params_matrix(params.as_vector(), n)
+    elif matrix.shape != (n, N_PARAMS):
+        raise ValueError(f"matrix: expected shape ({n}, {N_PARAMS}), got {matrix.shape}")
+    else:
+        p = np.array(matrix, dtype=np.float64)
     if xcg_cbar is not None:
         xcg = _broadcast(n, xcg_cbar, "xcg_cbar")
         if np.any((xcg <= 0.0) | (xcg >= 1.0)):

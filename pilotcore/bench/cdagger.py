@@ -66,7 +66,7 @@ def bench(project: Any, maneuver: Any, references: Any, flight_s: float = 3.0,
     scale = duration / float(short[-1, t] - short[0, t])
     arch = project.bc.architecture
     model = CompositeLSTMPolicy(arch, np.zeros(N_FEATURES), np.ones(N_FEATURES))
-    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
+    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet, project.airframes)
     grid = list(project.sweep.grid.points())
     gains = tuple(project.cdagger.gain_candidates)
     evaluation = [*grid, *off_grid_points(project.evaluate)]
@@ -157,7 +157,7 @@ def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, m
     identical. The retraining, unchanged, is one epoch of the profile's window count timed here, times the epochs
     each iteration ran (its card)."""
     torch.set_num_threads(1)
-    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
+    settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet, project.airframes)
     reference = load_reference(reference_path(references, project.sweep.demo_trim, maneuver.id))
     grid = list(project.sweep.grid.points())
     points = [PAPER_TRIM, *[p for p in grid if p != PAPER_TRIM]]
@@ -175,7 +175,7 @@ def bench_search(project: Any, maneuver: Any, references: Any, bc_models: Any, m
         for name, flown, give_up in (("before", WholeBatch(policy), False), ("after", policy, True)):
             start = time.perf_counter()
             searches[name] = fly_candidates(settings, flown, reference, maneuver, points, gains,
-                                            give_up=give_up)["candidates"]
+                                            give_up=give_up, iteration=k)["candidates"]
             row[f"gain_search_{name}_s"] = time.perf_counter() - start
         before, after = searches["before"], searches["after"]
         best = choose_gain(gains, np.array([c["lambda_sum"] for c in before]),

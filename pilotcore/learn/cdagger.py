@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pilotcore.aircraft import airframes
+from pilotcore.aircraft.airframes import AirframeConfig
 from pilotcore.aircraft.factory import Fleet, make_aircraft
 from pilotcore.aircraft.interface import Aircraft
 from pilotcore.control.ndi import NDIConfig
@@ -151,6 +153,9 @@ class Settings:
     """Sampling period and termination of every rollout flown (``params.yaml: evaluate``)."""
     fleet: Fleet
     """The source aircraft flies every iteration."""
+    airframes: AirframeConfig = field(default_factory=AirframeConfig)
+    """The airframes the data-collection rollouts draw per trim and iteration (``params.yaml: airframes``); the
+    learner's own evaluation flies the source itself."""
 
 
 def switching(omega: FloatArray, omega_ref: FloatArray, gain: FloatArray, floor: float) -> FloatArray:
@@ -276,19 +281,26 @@ def choose_gain(candidates: tuple[float, ...], lam_sums: FloatArray, feasible: n
 
 def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, maneuver: Any,
                    points: list[tuple[float, float]], gains: tuple[float, ...],
-                   expert_probability: float | None = None, seed: int = 0, give_up: bool = True) -> dict[str, Any]:
+                   expert_probability: float | None = None, seed: int = 0, give_up: bool = True,
+                   iteration: int = 0) -> dict[str, Any]:
     """Every gain from every trim in one batch; per gain: Lambda, feasibility, rollouts and labelled tables.
     With ``expert_probability`` (plain DAgger) the gains are ignored but for the batch layout: pass one.
 
     An infeasible gain's rollouts end where it became infeasible (``give_up``; :class:`MixedController`), so its
     Lambda counts only what it flew until then; every feasible gain and the most cautious one fly as they would
-    alone, bit for bit, and so the choice and the data are those of a search that flies every gain to the end."""
+    alone, bit for bit, and so the choice and the data are those of a search that flies every gain to the end.
+
+    With ``settings.airframes.randomise`` each trim flies an airframe drawn for it and ``iteration``, the same for
+    every gain (and for C-DAgger and DAgger alike), known to the expert that labels it."""
 
     config: CDaggerConfig = settings.cdagger
     n = len(points)
     per_row_gain = np.repeat(np.array(gains), n)
     aircraft = make_aircraft("source", settings.fleet)
-    aircraft.reset_to([p[0] for p in points] * len(gains), [p[1] for p in points] * len(gains))
+    drawn = airframes.draw(settings.airframes, settings.fleet.source.as_vector(),
+                           [airframe_key(maneuver.id, iteration, p) for p in points])
+    aircraft.reset_to([p[0] for p in points] * len(gains), [p[1] for p in points] * len(gains),
+                      params=None if drawn is None else np.tile(drawn, (len(gains), 1)))
     mixed = MixedController(learner, settings.ndi, per_row_gain, config, settings.evaluate.sample_dt_s,
                             expert_probability, seed, give_up)
     ids = [f"{maneuver.id}-vt{p[0]:g}-h{p[1]:g}-cg{g:g}" for g in gains for p in points]
@@ -303,6 +315,11 @@ def fly_candidates(settings: Settings, learner: Any, reference: FloatArray, mane
         result.append({"gain": gain, "lambda_sum": lam, "feasible": ok, "given_up": given_up, "rollouts": chunk,
                        "tables": labelled_tables(chunk, mixed.label_log, every, c * n)})
     return {"candidates": result}
+
+
+def airframe_key(maneuver_id: str, iteration: int, point: tuple[float, float]) -> str:
+    """The key of the airframe an iteration's rollouts fly from ``point`` (``params.yaml: airframes``)."""
+    return f"iterations/{maneuver_id}/it{iteration}/{point[0]:g}/{point[1]:g}"
 
 
 def expert_outside_stable(settings: Settings, reference: FloatArray, maneuver: Any,
@@ -340,14 +357,15 @@ def run_iteration(settings: Settings, maneuver: Any, model: Any, reference: Floa
 
     config: CDaggerConfig = settings.cdagger
     if method == "cdagger":
-        search = fly_candidates(settings, TorchPolicy(model), reference, maneuver, points, config.gain_candidates)
+        search = fly_candidates(settings, TorchPolicy(model), reference, maneuver, points, config.gain_candidates,
+                                iteration=k)
         candidates = search["candidates"]
         best = choose_gain(config.gain_candidates, np.array([c["lambda_sum"] for c in candidates]),
                            np.array([c["feasible"] for c in candidates]))
     else:
         beta = config.dagger_beta ** (k - 1)
         candidates = fly_candidates(settings, TorchPolicy(model), reference, maneuver, points, (1.0,),
-                                    expert_probability=beta, seed=config.seed + k)["candidates"]
+                                    expert_probability=beta, seed=config.seed + k, iteration=k)["candidates"]
         candidates[0]["gain"], best = None, 0
     chosen = candidates[best]
     new = {f"{r.rollout_id}-it{k}": t for r, t in zip(chosen["rollouts"], chosen["tables"], strict=True) if len(t)}

@@ -83,7 +83,8 @@ class Iterations:
         if method not in METHODS:
             raise ValueError(f"method: unknown '{method}'; known: {', '.join(METHODS)}")
         self.project, self.maneuver_id, self.method = project, maneuver_id, method
-        self.settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet)
+        self.settings = Settings(project.cdagger, project.bc, project.ndi, project.evaluate, project.fleet,
+                                        project.airframes)
         self.maneuver = maneuvers.get(maneuver_id)
         self.out_data, self.out_models, self.out_recordings = Path(out_data), Path(out_models), out_recordings
         self.model, self.card = load_model(Path(bc_model))
@@ -110,7 +111,7 @@ class Iterations:
         """The input hash of iteration ``k`` given the state after ``k - 1``."""
         project = self.project
         return _input_hash(self.method, self.parent, self.card.get("data_hash"), project.cdagger, project.ndi,
-                           project.evaluate, project.bc, k, sorted(self.data))
+                           project.evaluate, project.bc, project.airframes, k, sorted(self.data))
 
     def _directory(self, k: int) -> Path:
         return self.out_models / self.maneuver_id / f"iter_{k}"

@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from pilotcore import maneuvers
+from pilotcore.aircraft.airframes import AirframeConfig
 from pilotcore.aircraft.factory import Fleet, Target
 from pilotcore.aircraft.fmu_backend import FmuParams, is_fmu_name
 from pilotcore.aircraft.jsbsim_backend import TargetParams
@@ -94,8 +95,8 @@ class SweepConfig:
             raise ConfigError(f"{where}.task_runner: must be 'threads' or 'dask', got {self.task_runner!r}")
 
 
-SECTIONS = ("aircraft", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc", "cdagger",
-            "tl", "adapt")
+SECTIONS = ("aircraft", "airframes", "sim", "sweep", "bench", "demos", "references", "ndi", "evaluate", "bc",
+            "cdagger", "tl", "adapt")
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,8 @@ class ProjectParams:
     """The raw ``aircraft`` sections as written (validated into :attr:`fleet`)."""
     fleet: Fleet
     """Every named aircraft as concrete parameters."""
+    airframes: AirframeConfig
+    """``airframes``: the source airframes the sweep and the C-DAgger / DAgger rollouts draw per aircraft row."""
     sim: SimConfig
     """``sim``: the source simulation's integration step."""
     sweep: SweepConfig
@@ -182,6 +185,7 @@ def from_raw(raw: Mapping[str, Any], path: Path) -> ProjectParams:
     return ProjectParams(
         aircraft=aircraft,
         fleet=fleet,
+        airframes=from_mapping(AirframeConfig, raw.get("airframes"), "airframes"),
         sim=sim,
         sweep=from_mapping(SweepConfig, raw.get("sweep"), "sweep"),
         bench=from_mapping(BenchConfig, raw.get("bench"), "bench"),

@@ -22,6 +22,7 @@ import numpy.typing as npt
 import pyarrow as pa
 
 from pilotcore import __version__, maneuvers
+from pilotcore.aircraft import airframes
 from pilotcore.aircraft.source import SourceAircraft
 from pilotcore.aircraft.trim import trim
 from pilotcore.closure import code_hash
@@ -102,7 +103,9 @@ def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> li
     params = source_params(project)
     vt = np.array([p[0] for p in chunk.points])
     h = np.array([p[1] for p in chunk.points])
-    trims = trim(params, vt, h)
+    drawn = airframes.draw(project.airframes, params.as_vector(), [airframe_key(chunk.maneuver, v, a)
+                                                                    for v, a in chunk.points])
+    trims = trim(params, vt, h, matrix=drawn)
     ok = np.flatnonzero(trims.converged)
     out: list[Rollout] = []
     if ok.size:
@@ -119,9 +122,15 @@ def run_chunk(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> li
     return sorted(out, key=lambda r: (r.vt_fps, r.h_ft))
 
 
+def airframe_key(maneuver: str, vt_fps: float, h_ft: float) -> str:
+    """The key of the airframe the sweep flies ``maneuver`` with from the trim (vt, h) (``airframes``)."""
+    return f"sweep/{maneuver}/{vt_fps:g}/{h_ft:g}"
+
+
 def chunk_key(project: ProjectParams, chunk: Chunk, reference: FloatArray) -> str:
-    """Everything a chunk's rollouts depend on: code, source aircraft, NDI, sampling, its trims, the reference."""
-    config = [code_hash(__name__), source_params(project).content_hash(),
+    """Everything a chunk's rollouts depend on: code, source aircraft and its airframe draws, NDI, sampling, its
+    trims, the reference."""
+    config = [code_hash(__name__), source_params(project).content_hash(), dataclasses.asdict(project.airframes),
               dataclasses.asdict(project.sim), dataclasses.asdict(project.ndi), dataclasses.asdict(project.evaluate),
               chunk.maneuver, chunk.points]
     return checkpoint.run_key(config, reference)[:20]
@@ -252,6 +261,8 @@ def _write_partitions(project: ProjectParams, result: SweepResult, staging: Path
                 "params": {"ndi": project.ndi.__dict__, "evaluate": project.evaluate.__dict__,
                            "dt_s": project.sim.dt_s},
                 "metrics": r.metrics, "units": UNITS,
+                **({"airframe": airframes.factors(project.airframes, airframe_key(maneuver, r.vt_fps, r.h_ft))}
+                   if project.airframes.randomise else {}),
             })
 
 
