@@ -195,3 +195,18 @@ def test_every_gain_of_a_trim_flies_the_same_airframe_new_each_iteration(project
     assert not np.array_equal(matrices[0], matrices[1])  # each iteration draws anew
     keys = [cdagger.airframe_key("chandelle", 2, point) for point in POINTS[:2]]
     assert np.array_equal(matrices[1][:2], airframes.draw(project.airframes, project.fleet.source.as_vector(), keys))
+
+
+@pytest.mark.unit
+def test_the_expert_flies_on_where_no_surface_moves_the_rates() -> None:
+    """A departing drawn airframe can reach states where G is singular: the expert then takes the least-norm
+    solution for that row, and every other row gets the bits of the batched solve."""
+    from pilotcore.control.ndi import _solve
+
+    rng = np.random.default_rng(0)
+    g, rhs = rng.normal(size=(12, 3, 3)), rng.normal(size=(12, 3))
+    whole = np.linalg.solve(g, rhs[..., None])[..., 0]
+    g[5] = 0.0
+    found = _solve(g, rhs)
+    assert np.array_equal(np.delete(found, 5, axis=0), np.delete(whole, 5, axis=0))
+    assert np.array_equal(found[5], np.zeros(3))

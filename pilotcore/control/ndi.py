@@ -84,7 +84,7 @@ class NDIController:
         g = np.stack([(omega_dot[:, 1 + 2 * j] - omega_dot[:, 2 + 2 * j]) / (2 * h) for j in range(3)], axis=2)
         error = omega_ref - x[:, list(_RATES)]
         nu = omega_dot_ref + self.kp * error + self.ki * self.integral
-        delta = x[:, list(_SURFACES)] + np.linalg.solve(g, (nu - omega_dot[:, 0])[..., None])[..., 0]
+        delta = x[:, list(_SURFACES)] + _solve(g, nu - omega_dot[:, 0])
         limits = p[:, list(_LIMITS)]
         clipped = np.clip(delta, -limits, limits)
         saturated = clipped != delta
@@ -99,6 +99,21 @@ class NDIController:
         out = np.empty((x.shape[0], 4))
         out[:, 0] = np.clip(throttle_ref, 0.0, 1.0)
         out[:, 1:] = surfaces / p[:, list(_LIMITS)]
+        return out
+
+
+def _solve(g: FloatArray, rhs: FloatArray) -> FloatArray:
+    """``G^-1 rhs`` per aircraft; where a row's G is singular (no surface moves omega_dot there, as far off the
+    envelope as a departing aircraft flies), its least-squares solution of least norm instead."""
+    try:
+        return np.asarray(np.linalg.solve(g, rhs[..., None])[..., 0])
+    except np.linalg.LinAlgError:
+        out = np.empty_like(rhs)
+        for i in range(len(g)):
+            try:
+                out[i] = np.linalg.solve(g[i], rhs[i])
+            except np.linalg.LinAlgError:
+                out[i] = np.linalg.lstsq(g[i], rhs[i], rcond=None)[0]
         return out
 
 
