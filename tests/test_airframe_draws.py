@@ -206,7 +206,7 @@ def test_the_expert_flies_on_where_no_surface_moves_the_rates() -> None:
     rng = np.random.default_rng(0)
     g, rhs = rng.normal(size=(12, 3, 3)), rng.normal(size=(12, 3))
     whole = np.linalg.solve(g, rhs[..., None])[..., 0]
-    g[5] = 0.0
+    g[5], g[8, 1, 2] = 0.0, np.nan  # singular; a state no longer finite
     found = _solve(g, rhs)
-    assert np.array_equal(np.delete(found, 5, axis=0), np.delete(whole, 5, axis=0))
-    assert np.array_equal(found[5], np.zeros(3))
+    assert np.array_equal(np.delete(found, [5, 8], axis=0), np.delete(whole, [5, 8], axis=0))
+    assert np.array_equal(found[5], np.zeros(3)) and np.array_equal(found[8], np.zeros(3))

@@ -103,13 +103,16 @@ class NDIController:
 
 
 def _solve(g: FloatArray, rhs: FloatArray) -> FloatArray:
-    """``G^-1 rhs`` per aircraft; where a row's G is singular (no surface moves omega_dot there, as far off the
-    envelope as a departing aircraft flies), its least-squares solution of least norm instead."""
+    """``G^-1 rhs`` per aircraft. Where a row's G is singular (no surface moves omega_dot there, as far off the
+    envelope as a departing aircraft flies) its least-squares solution of least norm instead, and where the row's
+    state is no longer finite (an aircraft that departed and flies on until its rollout ends) no change."""
     try:
         return np.asarray(np.linalg.solve(g, rhs[..., None])[..., 0])
     except np.linalg.LinAlgError:
-        out = np.empty_like(rhs)
+        out = np.zeros_like(rhs)
         for i in range(len(g)):
+            if not (np.all(np.isfinite(g[i])) and np.all(np.isfinite(rhs[i]))):
+                continue
             try:
                 out[i] = np.linalg.solve(g[i], rhs[i])
             except np.linalg.LinAlgError:
