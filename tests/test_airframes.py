@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from pilotcore.errors import DataError
 from pilotcore.maneuvers.reference import PAPER_TRIM
 from pilotcore.stages import airframes
 from pilotcore.stages.project import load_params
@@ -32,3 +34,25 @@ def test_the_table_has_a_row_per_aircraft_and_maneuver() -> None:
     text = airframes.markdown(records, "pilot airframes")
     assert "| jsbsim:T38 | ✓ 176° / -2° / -10,603 ft |" in text and "| source | ✗ 176°" in text
     assert "| jsbsim:T38 | split_s | 0.0123 ✗ | 0.0123 ✓ | 0.0123 ✗ |" in text
+
+
+def test_a_refused_demonstration_is_a_row_and_the_run_goes_on(monkeypatch: pytest.MonkeyPatch, repo_root: Path) -> None:
+    project = load_params(repo_root / "params.yaml")
+    flown: list[tuple[str, str]] = []
+
+    def transfer(project: Any, name: str, maneuver: str, models: Path, work: Path) -> dict[str, Any]:
+        flown.append((name, maneuver))
+        if name == "jsbsim:A4" and maneuver == "split_s":
+            raise DataError(f"{work / 'demos'}/split_s_vt750_h15000.parquet: compatibility (load_factor): column nz_g: "
+                            "leads the other columns by 0.80 s (at most 0.12 s)")
+        return {p: {"pqr_mse": 0.01, "completed": True, "terminated_reason": ""} for p in airframes.POLICIES}
+
+    monkeypatch.setattr(airframes, "transfer_rows", transfer)
+    monkeypatch.setattr(airframes, "pilot_rows", lambda project, name: [])
+    records = airframes.run(project, ["jsbsim:A4", "jsbsim:F4N"], Path("models/cdagger"))
+    assert flown == [(a, m) for a in ("jsbsim:A4", "jsbsim:F4N") for m in project.demos.maneuvers]
+    refused = records[0]["transfer"]["split_s"]["refused"]
+    assert refused.startswith("split_s_vt750_h15000.parquet: compatibility (load_factor): column nz_g")
+    text = airframes.markdown(records, "pilot airframes")
+    assert "| jsbsim:A4 | split_s | its demonstration refused: split_s_vt750_h15000.parquet: compat" in text
+    assert "| jsbsim:F4N | chandelle | 0.01 ✓ |" in text

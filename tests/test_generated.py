@@ -12,6 +12,7 @@ What writes what:
 | reports/seeds.md | the file | ``pilot seeds`` | ``reports/seeds.json`` |
 | reports/seeds.json | ``aggregate`` | ``pilot seeds`` | its own ``per_seed`` |
 | reports/airframes.md | the file | ``pilot airframes`` | ``reports/airframes.json`` |
+| reports/randomised-airframes/airframes-*.md | the file | ``pilot airframes`` | the ``.json`` beside it |
 | reports/demos-compatibility/compatibility.md | the file | ``pilot demos validate --report`` | ``datasets/demos*`` |
 | reports/paper-profile/summary.md, .json | the file | ``pilot profile-report reports/paper-profile`` | ``seed-<n>/`` |
 | reports/fmu-profile/summary.md, .json | the file | ``pilot profile-report reports/fmu-profile`` | ``seed-<n>/`` |
@@ -90,10 +91,10 @@ def _seeds_json(root: Path) -> str:
     return _written(lambda path: write_json(data, path), "seeds.json")
 
 
-def _airframes(root: Path) -> str:
-    page = (root / "reports/airframes.md").read_text()
+def _airframes(root: Path, name: str = "reports/airframes.md") -> str:
+    page = (root / name).read_text()
     named = re.search(r"^Made by `([^`]+)`", page, re.MULTILINE)
-    records = json.loads((root / "reports/airframes.json").read_text())
+    records = json.loads((root / name).with_suffix(".json").read_text())
     command = named.group(1) if named else "pilot airframes"  # the command line the page names
     return _written(lambda path: airframes.write(records, path, command), "airframes.md")
 
@@ -125,6 +126,9 @@ GENERATED = (
     Generated("reports/seeds.md", WHOLE, SEEDS, lambda root: seeds.report_markdown(_seeds(root))),
     Generated("reports/seeds.json", "aggregate", SEEDS, _seeds_json),
     Generated("reports/airframes.md", WHOLE, "pilot airframes", _airframes),
+    *(Generated(f"reports/randomised-airframes/airframes-{run}.md", WHOLE, "pilot airframes",
+                lambda root, run=run: _airframes(root, f"reports/randomised-airframes/airframes-{run}.md"))
+      for run in ("base", "rand0")),
     Generated("reports/demos-compatibility/compatibility.md", WHOLE,
               "pilot demos validate datasets/demos datasets/demos-t38 --report reports/demos-compatibility",
               _compatibility),
@@ -191,6 +195,8 @@ def _copy(repo_root: Path, root: Path) -> Path:
     """The generated files and their committed inputs under ``root``."""
     for name in ("README.md", "docs/results.md", "reports/results.md", "reports/seeds.md", "reports/seeds.json",
                  "reports/airframes.md", "reports/airframes.json", "reports/demos-compatibility/compatibility.md",
+                 *(f"reports/randomised-airframes/airframes-{run}.{kind}" for run in ("base", "rand0")
+                   for kind in ("md", "json")),
                  "params.yaml"):
         (root / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(repo_root / name, root / name)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from pilotcore.aircraft.factory import make_aircraft
 from pilotcore.aircraft.jsbsim_backend import TargetParams
 from pilotcore.control.recording import record, write_recorded
 from pilotcore.data.io import atomic_path
+from pilotcore.errors import DataError
 from pilotcore.maneuvers.reference import demo_name, write_references
 from pilotcore.stages import tl
 from pilotcore.stages.project import ProjectParams
@@ -74,14 +76,21 @@ def transfer_rows(project: ProjectParams, aircraft: str, maneuver: str, source_m
 
 
 def run(project: ProjectParams, aircraft: list[str], source_models: Path) -> list[dict[str, Any]]:
-    """One record per aircraft: its pilot flights and, for each maneuver, its transfer results."""
+    """One record per aircraft: its pilot flights and, for each maneuver, its transfer results. A maneuver whose
+    demonstration the data checks refuse (``demos.compatibility``) is recorded as ``refused`` with the reason, and
+    the run goes on with the next."""
     out = []
     for name in aircraft:
-        transfers = {}
+        transfers: dict[str, Any] = {}
         if name not in ("source", "f16"):
             with tempfile.TemporaryDirectory(prefix="pilot-airframes-") as work:
-                transfers = {m: transfer_rows(project, name, m, source_models, Path(work) / m)
-                             for m in project.demos.maneuvers}
+                for m in project.demos.maneuvers:
+                    try:
+                        transfers[m] = transfer_rows(project, name, m, source_models, Path(work) / m)
+                    except DataError as exc:
+                        reason = str(exc).replace(f"{Path(work) / m / 'demos'}/", "")
+                        print(f"[airframes] {name} {m}: refused: {reason}", file=sys.stderr, flush=True)
+                        transfers[m] = {"refused": reason}
         out.append({"aircraft": name, "pilot": pilot_rows(project, name), "transfer": transfers})
     return out
 
@@ -110,6 +119,9 @@ def markdown(records: list[dict[str, Any]], command: str) -> str:
               "| aircraft | maneuver | zero-shot | TL | from scratch |", "|---|---|---|---|---|"]
     for rec in records:
         for maneuver, rows in rec["transfer"].items():
+            if "refused" in rows:
+                lines.append(f"| {rec['aircraft']} | {maneuver} | its demonstration refused: {rows['refused']} | | |")
+                continue
             scores = [f"{rows[p]['pqr_mse']:.3g} {'✓' if rows[p]['completed'] else '✗'}" for p in POLICIES]
             lines.append(f"| {rec['aircraft']} | {maneuver} | {scores[0]} | {scores[1]} | {scores[2]} |")
     return "\n".join(lines) + "\n"
