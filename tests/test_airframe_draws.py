@@ -18,6 +18,7 @@ from pilotcore.aircraft.params import AircraftParams, ParamIndex
 from pilotcore.aircraft.source import SourceAircraft
 from pilotcore.aircraft.state import StateIndex
 from pilotcore.aircraft.trim import trim
+from pilotcore.control.ndi import _solve
 from pilotcore.data.demos import Limits
 from pilotcore.data.io import read_metadata
 from pilotcore.errors import ConfigError
@@ -201,8 +202,6 @@ def test_every_gain_of_a_trim_flies_the_same_airframe_new_each_iteration(project
 def test_the_expert_flies_on_where_no_surface_moves_the_rates() -> None:
     """A departing drawn airframe can reach states where G is singular: the expert then takes the least-norm
     solution for that row, and every other row gets the bits of the batched solve."""
-    from pilotcore.control.ndi import _solve
-
     rng = np.random.default_rng(0)
     g, rhs = rng.normal(size=(12, 3, 3)), rng.normal(size=(12, 3))
     whole = np.linalg.solve(g, rhs[..., None])[..., 0]
