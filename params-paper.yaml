@@ -45,6 +45,10 @@ adapt:
   # The paper trains 1-2 hours per maneuver; 100,000 steps, 8 environments side by side, take about 6 min per
   # run with this base policy in the loop (`pilot bench adapt --paper-size-base`, docs/adaptation.md).
   timesteps: 100000
+  # Both maneuvers at that budget (params.yaml's own per-maneuver budgets are the quick profile's).
+  maneuver_timesteps:
+    split_s: 0
+    chandelle: 0
   eval_every: 5000
   critic_only_updates: 2000
   threads: 1

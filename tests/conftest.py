@@ -32,7 +32,7 @@ TINY_PROFILE = {
     "tl": {"epochs": 5, "patience": 5, "scratch_epochs": 2, "scratch_patience": 2, "weight_sweep": [0.0]},
     "adapt": {"timesteps": 320, "eval_every": 160, "warmup_steps": 48, "critic_only_updates": 0,
               "net_arch": [32, 32], "buffer_size": 2000, "change_sweep": [0.0], "threads": 1,
-              "maneuver_timesteps": {"chandelle": 0}},
+              "maneuver_timesteps": {"split_s": 0, "chandelle": 0}},
 }
 
 BIN = Path(sys.executable).parent

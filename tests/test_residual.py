@@ -266,8 +266,9 @@ def test_adapt_stage_end_to_end_and_safe_loading(setup, tmp_path: Path) -> None:
     project, out, refs, _, reference = setup
     project = dataclasses.replace(
         project, sweep=dataclasses.replace(project.sweep, maneuvers=("split_s",)),
-        adapt=dataclasses.replace(project.adapt, timesteps=200, change_sweep=(0.0, 1.0), threads=1,
-                                  net_arch=(32, 32), warmup_steps=48, eval_every=96, n_envs=4, critic_only_updates=0))
+        adapt=dataclasses.replace(project.adapt, timesteps=200, maneuver_timesteps=residual.ManeuverSteps(),
+                                  change_sweep=(0.0, 1.0), threads=1, net_arch=(32, 32), warmup_steps=48,
+                                  eval_every=96, n_envs=4, critic_only_updates=0))
     result = adapt.run(project, adapt.AdaptInputs(out / "tl", refs, tmp_path / "ckpt"))
     assert not (tmp_path / "models").exists()  # run computes (and checkpoints its training); only write writes
     assert {p.name for p in (tmp_path / "ckpt").iterdir()} == {"split_s-tl_td3.pt", "split_s-td3_scratch.pt"}
